@@ -1,0 +1,1 @@
+"""Harmonic-function path planning with learned user preferences (pure numpy/scipy)."""

@@ -1,0 +1,208 @@
+"""Reference directions from demonstrations (the paper's ``grad P``, section IV).
+
+A demonstration is a polyline in continuous cell coordinates (``x`` along columns, ``y``
+along rows, cell centres at integers). Two supervision modes turn it into per-cell target
+directions:
+
+``nodes``
+    The paper's: the cells the polyline passes through, each with the polyline's mean
+    tangent inside it.
+``tube``
+    Every free cell whose centre lies within ``radius_cell`` of the polyline, with the
+    tangent at its closest point plus ``pull`` times the vector back to that point. A path
+    that starts a little off the demonstration is then led back onto it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.policy import segment_cells
+
+__all__ = ["DemoError", "Supervision", "SupervisionSettings", "densify", "supervision_from_demos"]
+
+
+class DemoError(ValueError):
+    """A demonstration is malformed, leaves the map, or passes through an obstacle."""
+
+
+@dataclass(frozen=True)
+class SupervisionSettings:
+    """How demonstrations become target directions.
+
+    Attributes
+    ----------
+    mode : {"tube", "nodes"}
+    radius_cell : float
+        Tube radius, in cells.
+    pull : float
+        Weight of the pull back toward the demonstration, per cell of offset.
+    spacing_cell : float
+        Resampling step of the polyline, in cells.
+    """
+
+    mode: str = "tube"
+    radius_cell: float = 1.5
+    pull: float = 1.0
+    spacing_cell: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("tube", "nodes"):
+            raise ValueError(f"mode must be 'tube' or 'nodes', got {self.mode!r}")
+        if self.radius_cell <= 0 or self.pull < 0 or self.spacing_cell <= 0:
+            raise ValueError("radius_cell and spacing_cell must be > 0, pull >= 0")
+
+
+@dataclass(frozen=True)
+class Supervision:
+    """Target directions at cells.
+
+    Attributes
+    ----------
+    cells : ndarray of int, shape (k,)
+        Flat (row-major) cell indices, unique.
+    direction : ndarray, shape (k, 2)
+        Unit target direction ``(dx, dy)`` in cell coordinates.
+    weight : ndarray, shape (k,)
+        Per-cell weight of the loss term (1 for every cell here).
+    on_path : ndarray of bool, shape (k,)
+        True for cells the demonstration passes through.
+    """
+
+    cells: np.ndarray
+    direction: np.ndarray
+    weight: np.ndarray
+    on_path: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.cells.size)
+
+
+def densify(xy_cell: np.ndarray, spacing_cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a polyline at about ``spacing_cell``.
+
+    Returns
+    -------
+    points : ndarray, shape (m, 2)
+    tangents : ndarray, shape (m, 2)
+        Unit direction of the segment each point lies on.
+    """
+    xy = np.asarray(xy_cell, dtype=float)
+    seg = np.diff(xy, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    keep = length > 1e-12
+    seg, length, starts = seg[keep], length[keep], xy[:-1][keep]
+    if len(seg) == 0:
+        raise DemoError("the demonstration has no length")
+    points, tangents = [], []
+    for a, d, ln in zip(starts, seg, length, strict=True):
+        n = max(int(np.ceil(ln / spacing_cell)), 1)
+        s = np.arange(n)[:, None] / n
+        points.append(a + s * d)
+        tangents.append(np.repeat((d / ln)[None], n, axis=0))
+    points.append(xy[-1:])
+    tangents.append(tangents[-1][-1:])
+    return np.concatenate(points), np.concatenate(tangents)
+
+
+def _check_demo(xy: np.ndarray, usable: np.ndarray, k: int, allow_blocked: bool = False) -> None:
+    rows, cols = usable.shape
+    if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
+        raise DemoError(f"demonstration {k}: needs at least two (x, y) points")
+    if not np.isfinite(xy).all():
+        raise DemoError(f"demonstration {k}: contains NaN or infinite coordinates")
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        ij = segment_cells(a, b)
+        off = ~((ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols))
+        if off.any():
+            raise DemoError(f"demonstration {k}: leaves the map near cell {tuple(ij[off][0])}")
+        bad = ~usable[ij[:, 0], ij[:, 1]]
+        if bad.any() and not allow_blocked:
+            i, j = ij[bad][0]
+            raise DemoError(f"demonstration {k}: passes through obstacle cell (row {i}, col {j})")
+
+
+def supervision_from_demos(
+    demos: list[np.ndarray],
+    occupied: np.ndarray,
+    goal: np.ndarray,
+    settings: SupervisionSettings | None = None,
+    *,
+    allow_blocked: bool = False,
+) -> Supervision:
+    """Target directions for one or more demonstrations on one grid.
+
+    Parameters
+    ----------
+    demos : list of ndarray, each shape (n_k, 2)
+        Polylines in continuous cell coordinates.
+    occupied, goal : ndarray of bool, shape (rows, cols)
+    settings : SupervisionSettings, optional
+    allow_blocked : bool
+        Accept demonstrations that graze blocked cells (a driven demonstration may touch the
+        inflated C-space margin); samples in blocked cells are then dropped.
+
+    Raises
+    ------
+    DemoError
+        When a demonstration is degenerate, non-finite, leaves the map or crosses an obstacle.
+    """
+    settings = settings or SupervisionSettings()
+    rows, cols = occupied.shape
+    usable = ~occupied
+    pts, tans = [], []
+    for k, demo in enumerate(demos):
+        xy = np.asarray(demo, dtype=float)
+        _check_demo(xy, usable, k, allow_blocked)
+        p, t = densify(xy, settings.spacing_cell)
+        pij = np.floor(p[:, ::-1] + 0.5).astype(np.int64)
+        ok = usable[pij[:, 0], pij[:, 1]]
+        pts.append(p[ok])
+        tans.append(t[ok])
+    points = np.concatenate(pts)
+    tangents = np.concatenate(tans)
+    ij = np.floor(points[:, ::-1] + 0.5).astype(np.int64)
+    path_flat = ij[:, 0] * cols + ij[:, 1]
+    goal_flat = goal.ravel()
+    on_goal = goal_flat[path_flat]
+
+    # Mean tangent of the samples inside each path cell.
+    sel = ~on_goal
+    path_cells, inverse = np.unique(path_flat[sel], return_inverse=True)
+    mean_tangent = np.zeros((len(path_cells), 2))
+    np.add.at(mean_tangent, inverse, tangents[sel])
+
+    if settings.mode == "nodes":
+        cells, direction = path_cells, mean_tangent
+    else:
+        r = settings.radius_cell
+        tree = cKDTree(points)
+        lo = np.floor(points.min(axis=0) - r).astype(int)
+        hi = np.ceil(points.max(axis=0) + r).astype(int)
+        xs = np.arange(max(lo[0], 0), min(hi[0], cols - 1) + 1)
+        ys = np.arange(max(lo[1], 0), min(hi[1], rows - 1) + 1)
+        gx, gy = np.meshgrid(xs, ys)
+        centres = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(float)
+        flat = gy.ravel() * cols + gx.ravel()
+        dist, nearest = tree.query(centres)
+        inside = (dist <= r) & usable.ravel()[flat] & ~goal_flat[flat]
+        centres, flat, nearest = centres[inside], flat[inside], nearest[inside]
+        direction = tangents[nearest] + settings.pull * (points[nearest] - centres)
+        # Path cells keep their mean tangent; the pull vanishes on the path anyway.
+        pos = np.searchsorted(path_cells, flat)
+        pos = np.minimum(pos, max(len(path_cells) - 1, 0))
+        is_path = (len(path_cells) > 0) & (path_cells[pos] == flat) if len(path_cells) else np.zeros(len(flat), bool)
+        direction[is_path] = mean_tangent[pos[is_path]]
+        cells = flat
+    norm = np.hypot(direction[:, 0], direction[:, 1])
+    ok = norm > 1e-9
+    cells, direction = cells[ok], direction[ok] / norm[ok, None]
+    order = np.argsort(cells)
+    cells, direction = cells[order], direction[order]
+    on_path = np.isin(cells, path_cells)
+    if len(cells) == 0:
+        raise DemoError("the demonstrations cover no free non-goal cell")
+    return Supervision(cells, direction, np.ones(len(cells)), on_path)

@@ -1,0 +1,411 @@
+"""The parametric harmonic field of Hussein et al., "Encoding User Motion Preferences in
+Harmonic Function Path Planning", section II.
+
+Every free cell's potential is a weighted mean of its four neighbours (eq. 1) with weights
+from three sigmoid parameters per cell (eq. 2). Obstacles and the grid border are held at
+the high Dirichlet value, goal cells at the low one. The field has no local minima, so
+descending it from any goal-connected cell reaches a goal.
+
+The module is built from pure stages, as a boundary-value problem: parameters -> weights
+(:func:`weights`) -> the Dirichlet-split linear system on the unknown cells
+(:func:`assemble`) -> a solve. Three solvers are offered (:func:`solve_field`):
+
+``direct`` (default)
+    Solves for ``u = 1 - phi`` (goal 1, obstacles 0) with a sparse LU factorisation that
+    keeps the M-matrix structure (symmetric ordering, no pivoting). Forward and backward
+    substitution then only add non-negative terms, so every value is accurate to a few
+    ulps *relative to itself*, however small. Where ``u`` would underflow float64 (long
+    mazes decay by about ``exp(-pi / width)`` per cell), the field is *peeled*: cells below
+    ``1e-250`` are solved again with the accepted cells around them as Dirichlet data,
+    rescaled to order one, and so on. The field is stored as ``log u``, which has no floor.
+    The feedback of a peeled region on its interface is below ``1e-308 / 1e-250`` relative,
+    far under round-off.
+``direct-phi``
+    The paper's convention (obstacles 1, goal 0) with the same direct solve, kept to show
+    why the default exists: far from the goal ``phi`` rounds to 1.0 and descent is lost.
+``sor``
+    The paper's successive over-relaxation in its own convention, with relaxation factor
+    ``c`` in (0, 2), stopping when the largest update falls below ``residual``.
+
+Neighbour order, used for every ``(4, rows, cols)`` array here: ``x-1`` (west, column - 1),
+``x+1`` (east, column + 1), ``y-1`` (south, row - 1), ``y+1`` (north, row + 1).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+from scipy.sparse.linalg import splu
+from scipy.special import expit
+
+__all__ = [
+    "NEIGHBOUR_OFFSETS_IJ",
+    "HarmonicField",
+    "LinearSystem",
+    "SorSettings",
+    "assemble",
+    "check_problem",
+    "goal_connected",
+    "solve_field",
+    "weight_derivatives",
+    "weights",
+]
+
+# (d_row, d_col) for x-1, x+1, y-1, y+1.
+NEIGHBOUR_OFFSETS_IJ = ((0, -1), (0, 1), (-1, 0), (1, 0))
+SOLVERS = ("direct", "direct-phi", "sor")
+
+_FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+_PEEL_ACCEPT = 1e-250
+
+
+def weights(params: np.ndarray) -> np.ndarray:
+    """Eq. 2's four neighbour weights from the unconstrained parameters.
+
+    Parameters
+    ----------
+    params : ndarray, shape (3, rows, cols)
+        ``t = (t0, t1, t2)`` per cell; ``g = sigmoid(t)``.
+
+    Returns
+    -------
+    ndarray, shape (4, rows, cols)
+        ``(g0*g1, g0*(1-g1), (1-g0)*g2, (1-g0)*(1-g2))`` for x-1, x+1, y-1, y+1. They sum to 1.
+    """
+    g0, g1, g2 = expit(params)
+    # 1 - sigmoid(t) == sigmoid(-t) exactly, and keeps precision for large t.
+    h0, h1, h2 = expit(-params)
+    return np.stack([g0 * g1, g0 * h1, h0 * g2, h0 * h2])
+
+
+def weight_derivatives(params: np.ndarray) -> np.ndarray:
+    """Derivatives of the four weights with respect to the three parameters.
+
+    Returns
+    -------
+    ndarray, shape (3, 4, rows, cols)
+        Entry ``[k, n]`` is ``d w_n / d t_k``.
+    """
+    g0, g1, g2 = expit(params)
+    h0, h1, h2 = expit(-params)
+    s0, s1, s2 = g0 * h0, g1 * h1, g2 * h2
+    zero = np.zeros_like(g0)
+    return np.stack(
+        [
+            np.stack([s0 * g1, s0 * h1, -s0 * g2, -s0 * h2]),
+            np.stack([g0 * s1, -g0 * s1, zero, zero]),
+            np.stack([zero, zero, h0 * s2, -h0 * s2]),
+        ]
+    )
+
+
+def check_problem(occupied: np.ndarray, goal: np.ndarray, params: np.ndarray | None) -> np.ndarray:
+    """Validate a field problem up front; returns ``params`` as a (3, rows, cols) float array."""
+    occupied = np.asarray(occupied)
+    goal = np.asarray(goal)
+    if occupied.ndim != 2 or occupied.dtype != bool:
+        raise ValueError(f"occupied must be a 2D bool array, got {occupied.dtype} {occupied.shape}")
+    if goal.shape != occupied.shape or goal.dtype != bool:
+        raise ValueError(f"goal must be a bool array of shape {occupied.shape}, got {goal.dtype} {goal.shape}")
+    if not goal.any():
+        raise ValueError("no goal cell given")
+    if (goal & occupied).any():
+        n = int((goal & occupied).sum())
+        raise ValueError(f"{n} goal cell(s) lie inside obstacles")
+    if params is None:
+        return np.zeros((3, *occupied.shape))
+    params = np.asarray(params, dtype=float)
+    if params.shape != (3, *occupied.shape):
+        raise ValueError(f"params must have shape {(3, *occupied.shape)}, got {params.shape}")
+    if not np.isfinite(params[:, ~occupied]).all():
+        raise ValueError("params contain NaN or infinite values at free cells")
+    return params
+
+
+def goal_connected(occupied: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Bool (rows, cols): free cells 4-connected to at least one goal cell (goals included)."""
+    labels, _ = ndimage.label(~occupied, structure=_FOUR_CONNECTED)
+    goal_labels = np.unique(labels[goal])
+    goal_labels = goal_labels[goal_labels > 0]
+    return np.isin(labels, goal_labels) & ~occupied
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """The Dirichlet-split system ``A x = b`` on the unknown cells.
+
+    Attributes
+    ----------
+    cells : ndarray of int, shape (n,)
+        Flat (row-major) indices of the unknown cells, in the order of ``x``.
+    index : ndarray of int, shape (rows, cols)
+        Position of each cell in ``x``, or -1 where the cell is not an unknown.
+    A : scipy.sparse.csc_matrix, shape (n, n)
+        ``I - W``, with W the weights between unknown cells. A non-singular M-matrix.
+    b : ndarray, shape (n,)
+        Weighted Dirichlet values of the known neighbours.
+    neighbour_index : ndarray of int, shape (4, n)
+        Flat index (into the grid padded by one cell) of each unknown's four neighbours.
+    """
+
+    cells: np.ndarray
+    index: np.ndarray
+    A: sp.csc_matrix
+    b: np.ndarray
+    neighbour_index: np.ndarray
+
+
+def _padded_neighbour_index(shape: tuple[int, int], cells: np.ndarray) -> np.ndarray:
+    rows, cols = shape
+    r, c = np.divmod(cells, cols)
+    padded_cols = cols + 2
+    centre = (r + 1) * padded_cols + (c + 1)
+    return np.stack([centre + di * padded_cols + dj for di, dj in NEIGHBOUR_OFFSETS_IJ])
+
+
+def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> LinearSystem:
+    """Build ``A x = b`` for the cells in ``unknown``.
+
+    Parameters
+    ----------
+    unknown : ndarray of bool, shape (rows, cols)
+        Cells whose value is solved for.
+    dirichlet : ndarray of float, shape (rows, cols)
+        Values of every other cell; the grid border counts as 0. Ignored on ``unknown``.
+    w : ndarray, shape (4, rows, cols)
+        Neighbour weights (:func:`weights`).
+    """
+    shape = unknown.shape
+    cells = np.flatnonzero(unknown)
+    n = cells.size
+    index = np.full(shape, -1, dtype=np.int64)
+    index.flat[cells] = np.arange(n)
+    nbr = _padded_neighbour_index(shape, cells)
+    padded_index = np.pad(index, 1, constant_values=-1).ravel()
+    padded_value = np.pad(np.where(unknown, 0.0, dirichlet), 1).ravel()
+    wn = w.reshape(4, -1)[:, cells]
+    col = padded_index[nbr]
+    inner = col >= 0
+    b = (wn * padded_value[nbr]).sum(axis=0)
+    row = np.broadcast_to(np.arange(n), (4, n))
+    data = np.concatenate([np.ones(n), -wn[inner]])
+    rr = np.concatenate([np.arange(n), row[inner]])
+    cc = np.concatenate([np.arange(n), col[inner]])
+    A = sp.csc_matrix((data, (rr, cc)), shape=(n, n))
+    return LinearSystem(cells, index, A, b, nbr)
+
+
+def factorize(A: sp.csc_matrix):
+    """LU of an M-matrix that keeps its structure: symmetric ordering and no pivoting."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
+        return splu(
+            A,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+
+
+@dataclass(frozen=True)
+class SorSettings:
+    """Tuning of the paper's successive over-relaxation.
+
+    Attributes
+    ----------
+    relaxation : float
+        The factor ``c`` in (0, 2).
+    residual : float
+        Stop when the largest update of a sweep falls below this.
+    max_sweeps : int
+        Stop after this many sweeps even if not converged.
+    max_seconds : float
+        Stop after this wall time even if not converged.
+    """
+
+    relaxation: float = 1.9
+    residual: float = 1e-13
+    max_sweeps: int = 200_000
+    max_seconds: float = float("inf")
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.relaxation < 2.0:
+            raise ValueError(f"relaxation must be in (0, 2), got {self.relaxation}")
+        if not self.residual > 0:
+            raise ValueError(f"residual must be > 0, got {self.residual}")
+        if self.max_sweeps < 1:
+            raise ValueError(f"max_sweeps must be >= 1, got {self.max_sweeps}")
+
+
+@dataclass(frozen=True)
+class HarmonicField:
+    """A solved field.
+
+    Attributes
+    ----------
+    log_u : ndarray, shape (rows, cols)
+        Natural log of ``u = 1 - phi``: 0 at goals, ``-inf`` at obstacles and at cells not
+        connected to a goal. Finite at every goal-connected cell for the ``direct`` solver.
+    occupied, goal, reachable : ndarray of bool, shape (rows, cols)
+        The problem, and the free cells 4-connected to a goal (goals included).
+    params : ndarray, shape (3, rows, cols)
+    method : str
+    solve_seconds : float
+    rounds : int
+        Linear solves (direct: 1, or more where the field was peeled) or sweeps (sor).
+    converged : bool
+        False only for an SOR run stopped by its sweep or time budget.
+    phi : ndarray or None
+        The paper's potential as the ``direct-phi`` and ``sor`` solvers computed it.
+    """
+
+    log_u: np.ndarray
+    occupied: np.ndarray
+    goal: np.ndarray
+    reachable: np.ndarray
+    params: np.ndarray
+    method: str
+    solve_seconds: float
+    rounds: int = 1
+    converged: bool = True
+    phi: np.ndarray | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.log_u.shape
+
+    @property
+    def u(self) -> np.ndarray:
+        """``1 - phi`` (goal 1, obstacles 0); underflows to 0 where ``log_u < -745``."""
+        return np.exp(self.log_u)
+
+    @property
+    def potential(self) -> np.ndarray:
+        """The paper's ``phi`` (obstacles 1, goal 0), as the solver computed it."""
+        return self.phi if self.phi is not None else -np.expm1(self.log_u)
+
+
+def _solve_direct_u(occupied, goal, reachable, w) -> tuple[np.ndarray, int]:
+    log_u = np.full(occupied.shape, -np.inf)
+    log_u[goal] = 0.0
+    pending = reachable & ~goal
+    rounds = 0
+    while pending.any():
+        known = reachable & ~pending
+        interface = known & ndimage.binary_dilation(pending, _FOUR_CONNECTED)
+        log_scale = log_u[interface].max()
+        dirichlet = np.zeros(occupied.shape)
+        with np.errstate(under="ignore"):
+            dirichlet[interface] = np.exp(log_u[interface] - log_scale)
+        system = assemble(pending, dirichlet, w)
+        with np.errstate(under="ignore"):
+            v = factorize(system.A).solve(system.b)
+        rounds += 1
+        accept = v > _PEEL_ACCEPT
+        if not accept.any():
+            # Pathologically small weights: take the largest values and go on peeling.
+            accept = v >= v.max() if v.max() > 0 else np.zeros_like(accept)
+            if not accept.any():
+                raise FloatingPointError("harmonic field underflowed in every unknown cell")
+        cells = system.cells[accept]
+        log_u.flat[cells] = np.log(v[accept]) + log_scale
+        pending.flat[cells] = False
+    return log_u, rounds
+
+
+def _solve_direct_phi(occupied, goal, w) -> np.ndarray:
+    unknown = ~occupied & ~goal
+    dirichlet = occupied.astype(float)
+    phi = np.where(occupied, 1.0, 0.0)
+    if unknown.any():
+        system = assemble(unknown, dirichlet, w)
+        # The border is an obstacle at phi = 1: add its weight to b.
+        border = np.pad(np.zeros(occupied.shape, bool), 1, constant_values=True).ravel()
+        wn = w.reshape(4, -1)[:, system.cells]
+        b = system.b + (wn * border[system.neighbour_index]).sum(axis=0)
+        phi.flat[system.cells] = factorize(system.A).solve(b)
+    return phi
+
+
+def _solve_sor(occupied, goal, w, settings: SorSettings, initial=None) -> tuple[np.ndarray, int, bool]:
+    rows, cols = occupied.shape
+    phi = np.ones((rows + 2, cols + 2))
+    inner = phi[1:-1, 1:-1]
+    # The paper starts free cells at 0; a warm start reuses a previous potential.
+    inner[~occupied] = 0.0 if initial is None else np.asarray(initial)[~occupied]
+    inner[goal] = 0.0
+    ii, jj = np.indices((rows, cols))
+    relax = ~occupied & ~goal
+    colours = [relax & ((ii + jj) % 2 == k) for k in (0, 1)]
+    ww, we, ws, wn = w
+    c = settings.relaxation
+    deadline = time.perf_counter() + settings.max_seconds
+    for sweep in range(1, settings.max_sweeps + 1):
+        largest = 0.0
+        for mask in colours:
+            mean = ww * phi[1:-1, :-2] + we * phi[1:-1, 2:] + ws * phi[:-2, 1:-1] + wn * phi[2:, 1:-1]
+            update = np.where(mask, c * (mean - inner), 0.0)
+            inner += update
+            largest = max(largest, float(np.abs(update).max()))
+        if not largest <= 1.0:
+            # Over-relaxation diverges for strongly asymmetric weights; values live in [0, 1],
+            # so an update above 1 can only mean divergence.
+            raise FloatingPointError(f"SOR diverged at sweep {sweep} with relaxation {c}; use a relaxation closer to 1")
+        if largest < settings.residual:
+            return inner.copy(), sweep, True
+        if time.perf_counter() > deadline:
+            break
+    return inner.copy(), sweep, False
+
+
+def solve_field(
+    occupied: np.ndarray,
+    goal: np.ndarray,
+    params: np.ndarray | None = None,
+    *,
+    method: str = "direct",
+    sor: SorSettings | None = None,
+) -> HarmonicField:
+    """Solve the parametric harmonic field.
+
+    Parameters
+    ----------
+    occupied : ndarray of bool, shape (rows, cols)
+        Obstacles. The border beyond the grid is an obstacle too.
+    goal : ndarray of bool, shape (rows, cols)
+        Goal cells (one or many), all free.
+    params : ndarray, shape (3, rows, cols), optional
+        Sigmoid parameters ``t``; zeros (the symmetric Laplace field) when omitted.
+    method : {"direct", "direct-phi", "sor"}
+        See the module docstring.
+    sor : SorSettings, optional
+        Settings of the ``sor`` method.
+
+    Returns
+    -------
+    HarmonicField
+    """
+    if method not in SOLVERS:
+        raise ValueError(f"method must be one of {SOLVERS}, got {method!r}")
+    params = check_problem(occupied, goal, params)
+    start = time.perf_counter()
+    w = weights(params)
+    reachable = goal_connected(occupied, goal)
+    phi = None
+    rounds, converged = 1, True
+    if method == "direct":
+        log_u, rounds = _solve_direct_u(occupied, goal, reachable, w)
+    else:
+        if method == "direct-phi":
+            phi = _solve_direct_phi(occupied, goal, w)
+        else:
+            phi, rounds, converged = _solve_sor(occupied, goal, w, sor or SorSettings())
+        with np.errstate(divide="ignore"):
+            log_u = np.where(reachable, np.log1p(-np.minimum(phi, 1.0)), -np.inf)
+    seconds = time.perf_counter() - start
+    return HarmonicField(log_u, occupied, goal, reachable, params, method, seconds, rounds, converged, phi)

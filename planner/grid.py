@@ -1,0 +1,297 @@
+"""Occupancy grids: the one place where cell indices and world coordinates meet.
+
+Convention (stated once, converted only here)
+---------------------------------------------
+An :class:`OccupancyGrid` holds a boolean array ``occupied`` of shape ``(rows, cols)``.
+Cell indices are ``ij = (row, col)``. Row ``i`` grows with world ``y``, column ``j`` grows
+with world ``x``; this is the ROS ``nav_msgs/OccupancyGrid`` layout. The centre of cell
+``(i, j)`` is at
+
+    x_m = origin_xy_m[0] + (j + 0.5) * resolution_m
+    y_m = origin_xy_m[1] + (i + 0.5) * resolution_m
+
+so ``origin_xy_m`` is the world position of the outer corner of cell ``(0, 0)``. Image files
+store their top row first; loaders flip them so that grid row 0 is the bottom of the map.
+
+Continuous cell coordinates ``xy_cell`` (used by path extraction) put the centre of cell
+``(i, j)`` at ``(x, y) = (j, i)``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = [
+    "MapFormatError",
+    "OccupancyGrid",
+    "load_epic_png",
+    "load_ros_map",
+    "save_ros_map",
+]
+
+
+class MapFormatError(ValueError):
+    """A map file is missing, malformed, or inconsistent. The message names the file."""
+
+
+@dataclass(frozen=True)
+class OccupancyGrid:
+    """A 2D occupancy grid with metric placement.
+
+    Parameters
+    ----------
+    occupied : ndarray of bool, shape (rows, cols)
+        True where a cell is an obstacle. Axis 0 is the row (world y), axis 1 the column (world x).
+    resolution_m : float
+        Edge length of one square cell, in metres.
+    origin_xy_m : tuple of float
+        World position of the outer corner of cell (0, 0), in metres.
+    """
+
+    occupied: np.ndarray
+    resolution_m: float = 1.0
+    origin_xy_m: tuple[float, float] = (0.0, 0.0)
+    meta: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        occ = np.asarray(self.occupied)
+        if occ.ndim != 2 or occ.shape[0] < 1 or occ.shape[1] < 1:
+            raise ValueError(f"occupied must be a non-empty 2D array, got shape {occ.shape}")
+        if not (math.isfinite(self.resolution_m) and self.resolution_m > 0):
+            raise ValueError(f"resolution_m must be a positive finite number, got {self.resolution_m}")
+        ox, oy = (float(v) for v in self.origin_xy_m)
+        if not (math.isfinite(ox) and math.isfinite(oy)):
+            raise ValueError(f"origin_xy_m must be finite, got {self.origin_xy_m}")
+        occ = np.ascontiguousarray(occ, dtype=bool)
+        occ.setflags(write=False)
+        object.__setattr__(self, "occupied", occ)
+        object.__setattr__(self, "resolution_m", float(self.resolution_m))
+        object.__setattr__(self, "origin_xy_m", (ox, oy))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``."""
+        return self.occupied.shape
+
+    @property
+    def free(self) -> np.ndarray:
+        """Boolean (rows, cols): True where the cell is free."""
+        return ~self.occupied
+
+    @property
+    def size_xy_m(self) -> tuple[float, float]:
+        """World extent ``(width along x, height along y)`` in metres."""
+        rows, cols = self.shape
+        return cols * self.resolution_m, rows * self.resolution_m
+
+    # -- the single conversion between ij and xy_m -------------------------------------------
+    def xy_m_to_xy_cell(self, xy_m: np.ndarray) -> np.ndarray:
+        """World metres (..., 2) -> continuous cell coordinates (..., 2), cell centres at integers."""
+        xy = np.asarray(xy_m, dtype=float)
+        return (xy - np.asarray(self.origin_xy_m)) / self.resolution_m - 0.5
+
+    def xy_cell_to_xy_m(self, xy_cell: np.ndarray) -> np.ndarray:
+        """Continuous cell coordinates (..., 2) -> world metres (..., 2)."""
+        xy = np.asarray(xy_cell, dtype=float)
+        return (xy + 0.5) * self.resolution_m + np.asarray(self.origin_xy_m)
+
+    def xy_m_to_ij(self, xy_m: np.ndarray) -> np.ndarray:
+        """World metres (..., 2) -> integer cell indices (..., 2) as ``(row, col)``.
+
+        Points off the map give indices outside ``[0, rows) x [0, cols)``; see :meth:`contains_ij`.
+        """
+        xy_cell = self.xy_m_to_xy_cell(xy_m)
+        col = np.floor(xy_cell[..., 0] + 0.5).astype(np.int64)
+        row = np.floor(xy_cell[..., 1] + 0.5).astype(np.int64)
+        return np.stack([row, col], axis=-1)
+
+    def ij_to_xy_m(self, ij: np.ndarray) -> np.ndarray:
+        """Cell indices (..., 2) as ``(row, col)`` -> world metres (..., 2) of the cell centres."""
+        ij = np.asarray(ij, dtype=float)
+        return self.xy_cell_to_xy_m(ij[..., ::-1])
+
+    def contains_ij(self, ij: np.ndarray) -> np.ndarray:
+        """Boolean (...): True where ``ij`` (..., 2) lies on the grid."""
+        ij = np.asarray(ij)
+        rows, cols = self.shape
+        return (ij[..., 0] >= 0) & (ij[..., 0] < rows) & (ij[..., 1] >= 0) & (ij[..., 1] < cols)
+
+    # -- derived grids --------------------------------------------------------------------------
+    def with_occupied(self, occupied: np.ndarray) -> OccupancyGrid:
+        """The same placement with another occupancy array of the same shape."""
+        occupied = np.asarray(occupied, dtype=bool)
+        if occupied.shape != self.shape:
+            raise ValueError(f"shape {occupied.shape} differs from the grid's {self.shape}")
+        return OccupancyGrid(occupied, self.resolution_m, self.origin_xy_m, dict(self.meta))
+
+    def inflate(self, radius_m: float, *, border_is_obstacle: bool = True) -> OccupancyGrid:
+        """C-space inflation: mark every cell whose centre lies within ``radius_m`` of an obstacle.
+
+        Distances are Euclidean, from a distance transform, measured between cell centres and
+        the nearest obstacle cell's boundary (centre distance minus half a cell), so that a
+        radius below half a cell leaves the grid unchanged.
+
+        Parameters
+        ----------
+        radius_m : float
+            Inflation radius in metres, >= 0.
+        border_is_obstacle : bool
+            Treat everything off the grid as an obstacle (the planner does).
+        """
+        if not (math.isfinite(radius_m) and radius_m >= 0):
+            raise ValueError(f"radius_m must be finite and >= 0, got {radius_m}")
+        if radius_m == 0:
+            return self
+        distance_m = self.obstacle_distance_m(border_is_obstacle=border_is_obstacle)
+        return self.with_occupied(self.occupied | (distance_m <= radius_m))
+
+    def obstacle_distance_m(self, *, border_is_obstacle: bool = True) -> np.ndarray:
+        """Float (rows, cols): metres from each cell centre to the nearest obstacle cell's edge.
+
+        Obstacle cells get 0. With no obstacle at all (and no border), every cell gets ``inf``.
+        """
+        occ = self.occupied
+        if border_is_obstacle:
+            occ = np.pad(occ, 1, constant_values=True)
+        if not occ.any():
+            return np.full(self.shape, np.inf)
+        centre_dist = ndimage.distance_transform_edt(~occ)
+        if border_is_obstacle:
+            centre_dist = centre_dist[1:-1, 1:-1]
+        return np.where(self.occupied, 0.0, np.maximum(centre_dist - 0.5, 0.0) * self.resolution_m)
+
+
+def _read_grey_image(path: Path) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img.convert("L"), dtype=np.uint8)
+    except FileNotFoundError:
+        raise MapFormatError(f"{path}: map image not found") from None
+    except (UnidentifiedImageError, OSError) as exc:
+        raise MapFormatError(f"{path}: cannot read the map image ({exc})") from None
+
+
+def load_epic_png(path: str | os.PathLike, *, resolution_m: float = 1.0) -> tuple[OccupancyGrid, np.ndarray]:
+    """Read a map in the epic project's encoding: 0 obstacle, 255 goal, anything else free.
+
+    Returns
+    -------
+    grid : OccupancyGrid
+        Origin at (0, 0); image row 0 (the top) becomes the last grid row.
+    goal : ndarray of bool, shape (rows, cols)
+        True at goal pixels (which are free cells).
+    """
+    path = Path(path)
+    img = _read_grey_image(path)[::-1]
+    grid = OccupancyGrid(img == 0, resolution_m, (0.0, 0.0), {"source": str(path)})
+    return grid, np.ascontiguousarray(img == 255)
+
+
+def load_ros_map(yaml_path: str | os.PathLike) -> OccupancyGrid:
+    """Read a ROS map_server map: a YAML file and the PGM or PNG image it names.
+
+    Follows map_server's ``trinary`` mode: with ``negate: 0`` a pixel's occupancy is
+    ``p = (255 - value) / 255``; ``p > occupied_thresh`` is an obstacle, ``p < free_thresh``
+    free, and the band between (unknown) is treated as an obstacle, the safe choice for a
+    planner. The origin's yaw must be 0.
+    """
+    import yaml
+
+    yaml_path = Path(yaml_path)
+    try:
+        text = yaml_path.read_text()
+    except FileNotFoundError:
+        raise MapFormatError(f"{yaml_path}: map file not found") from None
+    except OSError as exc:
+        raise MapFormatError(f"{yaml_path}: cannot read ({exc.strerror})") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MapFormatError(f"{yaml_path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise MapFormatError(f"{yaml_path}: expected a YAML mapping with image, resolution, origin")
+    for key in ("image", "resolution", "origin"):
+        if key not in doc:
+            raise MapFormatError(f"{yaml_path}: missing key '{key}'")
+    try:
+        resolution_m = float(doc["resolution"])
+        origin = [float(v) for v in doc["origin"]]
+        negate = int(doc.get("negate", 0))
+        occupied_thresh = float(doc.get("occupied_thresh", 0.65))
+        free_thresh = float(doc.get("free_thresh", 0.196))
+    except (TypeError, ValueError) as exc:
+        raise MapFormatError(f"{yaml_path}: bad value ({exc})") from None
+    if not (math.isfinite(resolution_m) and resolution_m > 0):
+        raise MapFormatError(f"{yaml_path}: resolution must be positive, got {doc['resolution']}")
+    if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+        raise MapFormatError(f"{yaml_path}: origin must be [x, y, yaw], got {doc['origin']}")
+    if abs(origin[2]) > 1e-9:
+        raise MapFormatError(f"{yaml_path}: a rotated origin (yaw {origin[2]}) is not supported")
+    if negate not in (0, 1):
+        raise MapFormatError(f"{yaml_path}: negate must be 0 or 1, got {negate}")
+    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
+        raise MapFormatError(f"{yaml_path}: need 0 <= free_thresh <= occupied_thresh <= 1")
+    image_path = Path(str(doc["image"]))
+    if not image_path.is_absolute():
+        image_path = yaml_path.parent / image_path
+    if not image_path.exists():
+        raise MapFormatError(f"{yaml_path}: image '{doc['image']}' not found at {image_path}")
+    value = _read_grey_image(image_path)[::-1].astype(float)
+    p = value / 255.0 if negate else (255.0 - value) / 255.0
+    occupied = ~(p < free_thresh)
+    meta = {
+        "source": str(yaml_path),
+        "negate": negate,
+        "occupied_thresh": occupied_thresh,
+        "free_thresh": free_thresh,
+    }
+    return OccupancyGrid(occupied, resolution_m, (origin[0], origin[1]), meta)
+
+
+def save_ros_map(grid: OccupancyGrid, yaml_path: str | os.PathLike, *, image_format: str = "pgm") -> Path:
+    """Write ``grid`` as a ROS map_server YAML and a PGM or PNG image beside it.
+
+    Obstacles are written as 0 and free cells as 254 (map_server's own convention), with
+    ``negate: 0``, ``occupied_thresh: 0.65`` and ``free_thresh: 0.196``, so that
+    :func:`load_ros_map` reads the same grid back. Both files are written to temporary names
+    and renamed, so an interrupted save leaves nothing half-written.
+
+    Returns
+    -------
+    Path of the image file.
+    """
+    from PIL import Image
+
+    if image_format not in ("pgm", "png"):
+        raise ValueError(f"image_format must be 'pgm' or 'png', got {image_format!r}")
+    yaml_path = Path(yaml_path)
+    image_path = yaml_path.with_suffix("." + image_format)
+    pixels = np.where(grid.occupied[::-1], 0, 254).astype(np.uint8)
+    ox, oy = grid.origin_xy_m
+    text = (
+        f"image: {image_path.name}\n"
+        f"resolution: {grid.resolution_m!r}\n"
+        f"origin: [{ox!r}, {oy!r}, 0.0]\n"
+        "negate: 0\n"
+        "occupied_thresh: 0.65\n"
+        "free_thresh: 0.196\n"
+    )
+    tmp_image = image_path.with_name(f".{image_path.name}.tmp")
+    tmp_yaml = yaml_path.with_name(f".{yaml_path.name}.tmp")
+    try:
+        Image.fromarray(pixels, mode="L").save(tmp_image, format="PPM" if image_format == "pgm" else "PNG")
+        tmp_yaml.write_text(text)
+        os.replace(tmp_image, image_path)
+        os.replace(tmp_yaml, yaml_path)
+    finally:
+        for tmp in (tmp_image, tmp_yaml):
+            tmp.unlink(missing_ok=True)
+    return image_path

@@ -1,0 +1,354 @@
+"""Learning per-cell parameters from demonstrations (section IV of the paper), exactly.
+
+The loss is eq. 3, ``e = sum_k w_k (1 - cos(pi_k, d_k))^p`` over supervised cells ``k``,
+with ``pi = grad u`` the field's central-difference descent direction and ``d`` the target
+direction from the demonstrations (:mod:`planner.demos`). ``p`` is 3 by default.
+
+The gradient is exact, by the adjoint of the field's linear system ``A(t) x = b(t)``: with
+``A^T lambda = de/dx`` (one transposed solve that reuses the LU factorisation of the forward
+solve),
+
+    de/dt_{k,i} = lambda_i * sum_n (d w_n(i) / d t_{k,i}) * u(neighbour_n(i)).
+
+Two optimisers: L-BFGS (default) and the paper's fixed-step gradient descent. The paper's own
+approximate gradient (Manhattan-label error propagation and the two-step template) lives in
+:mod:`planner.paper_baseline` and plugs into the same descent loop.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from planner.demos import Supervision
+from planner.field import assemble, check_problem, factorize, goal_connected, weight_derivatives, weights
+
+__all__ = [
+    "FieldObjective",
+    "LearnResult",
+    "LearnSettings",
+    "LearningError",
+    "angle_errors",
+    "learn",
+]
+
+_TINY_U = 1e-250
+
+
+class LearningError(ValueError):
+    """The learning problem cannot be posed (no supervised cell reachable, underflow, ...)."""
+
+
+@dataclass(frozen=True)
+class LearnSettings:
+    """Tuning of the learner.
+
+    Attributes
+    ----------
+    optimizer : {"lbfgs", "gd"}
+        L-BFGS, or the paper's fixed-step gradient descent.
+    power : float
+        Exponent of eq. 3 (the paper's 3).
+    threshold : float
+        Stop once the loss falls below this (the paper's epsilon).
+    max_evaluations : int
+        Budget of objective evaluations (gd: iterations).
+    max_seconds : float
+        Wall-time budget.
+    learning_rate : float
+        Step of gradient descent (the paper's alpha).
+    l2 : float
+        Weight of ``l2 / 2 * |t|^2`` added to the loss, a pull toward the generic field.
+    lbfgs_memory : int
+        Correction pairs kept by L-BFGS.
+    """
+
+    optimizer: str = "lbfgs"
+    power: float = 3.0
+    threshold: float = 1e-8
+    max_evaluations: int = 500
+    max_seconds: float = 120.0
+    learning_rate: float = 1.0
+    l2: float = 0.0
+    lbfgs_memory: int = 20
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in ("lbfgs", "gd"):
+            raise ValueError(f"optimizer must be 'lbfgs' or 'gd', got {self.optimizer!r}")
+        if not self.power >= 1:
+            raise ValueError(f"power must be >= 1, got {self.power}")
+        if self.threshold < 0 or self.max_evaluations < 1 or self.max_seconds <= 0:
+            raise ValueError("threshold must be >= 0, max_evaluations >= 1, max_seconds > 0")
+        if not self.learning_rate > 0 or self.l2 < 0:
+            raise ValueError("learning_rate must be > 0 and l2 >= 0")
+
+
+def angle_errors(cos: np.ndarray) -> np.ndarray:
+    """Angles in radians from cosines, clipped to [-1, 1]."""
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+class FieldObjective:
+    """Eq. 3 and its exact gradient as a function of the free cells' parameters.
+
+    The parameter vector ``theta`` has shape ``(3 * n,)``: ``t0`` of the ``n`` unknown cells
+    (goal-connected, non-goal, row-major order), then ``t1``, then ``t2``. Other cells keep
+    the values of ``base_params``.
+
+    Parameters
+    ----------
+    occupied, goal : ndarray of bool, shape (rows, cols)
+    supervision : Supervision
+    power : float
+    l2 : float
+    base_params : ndarray, shape (3, rows, cols), optional
+    """
+
+    def __init__(self, occupied, goal, supervision: Supervision, *, power=3.0, l2=0.0, base_params=None):
+        self.base_params = check_problem(occupied, goal, base_params).copy()
+        self.occupied, self.goal = occupied, goal
+        self.shape = occupied.shape
+        self.reachable = goal_connected(occupied, goal)
+        self.unknown = self.reachable & ~goal
+        self.cells = np.flatnonzero(self.unknown)
+        self.power, self.l2 = float(power), float(l2)
+        rows, cols = self.shape
+        keep = self.unknown.ravel()[supervision.cells]
+        if not keep.any():
+            raise LearningError("no supervised cell is connected to a goal")
+        self.sup_cells = supervision.cells[keep]
+        self.sup_dir = supervision.direction[keep]
+        self.sup_weight = supervision.weight[keep]
+        pc = cols + 2
+        r, c = np.divmod(self.sup_cells, cols)
+        centre = (r + 1) * pc + (c + 1)
+        self.sup_nbr = np.stack([centre - 1, centre + 1, centre - pc, centre + pc])  # W, E, S, N
+        r, c = np.divmod(self.cells, cols)
+        self.cell_padded = (r + 1) * pc + (c + 1)
+        self.goal_padded = np.flatnonzero(np.pad(goal, 1).ravel())
+        self.padded_size = (rows + 2) * pc
+        self.last = None
+
+    @property
+    def n_params(self) -> int:
+        return 3 * self.cells.size
+
+    def initial_theta(self) -> np.ndarray:
+        return self.base_params.reshape(3, -1)[:, self.cells].ravel()
+
+    def params(self, theta: np.ndarray) -> np.ndarray:
+        """``theta`` -> full (3, rows, cols) parameter array."""
+        full = self.base_params.copy()
+        full.reshape(3, -1)[:, self.cells] = np.asarray(theta).reshape(3, -1)
+        return full
+
+    def solve(self, params: np.ndarray):
+        """Forward solve; returns (lu, system, padded u)."""
+        w = weights(params)
+        system = assemble(self.unknown, self.goal.astype(float), w)
+        lu = factorize(system.A)
+        with np.errstate(under="ignore"):
+            x = lu.solve(system.b)
+        if x.size and x.min() < _TINY_U:
+            raise LearningError(
+                "the field falls below 1e-250 on this map, beyond what exact learning supports; "
+                "learn on a smaller or better-connected region"
+            )
+        u = np.zeros(self.padded_size)
+        u[self.goal_padded] = 1.0
+        u[self.cell_padded] = x
+        return lu, system, u
+
+    def directions(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """pi (k, 2), |pi| (k,), cos (k,) at the supervised cells."""
+        nb = self.sup_nbr
+        pi = np.stack([u[nb[1]] - u[nb[0]], u[nb[3]] - u[nb[2]]], axis=1)
+        norm = np.hypot(pi[:, 0], pi[:, 1])
+        safe = np.where(norm > 0, norm, np.finfo(float).tiny)
+        cos = (pi * self.sup_dir).sum(axis=1) / safe
+        return pi, safe, cos
+
+    def evaluate(self, theta: np.ndarray, *, gradient: bool = True):
+        """Loss, gradient (3n,) or None, and the per-cell cosines."""
+        theta = np.asarray(theta, dtype=float)
+        params = self.params(theta)
+        lu, system, u = self.solve(params)
+        pi, norm, cos = self.directions(u)
+        one_minus = np.maximum(1.0 - cos, 0.0)
+        p = self.power
+        loss = float((self.sup_weight * one_minus**p).sum() + 0.5 * self.l2 * theta @ theta)
+        if not gradient:
+            return loss, None, cos
+        dl_dcos = -p * self.sup_weight * one_minus ** (p - 1)
+        dcos_dpi = self.sup_dir / norm[:, None] - (cos / norm**2)[:, None] * pi
+        g_pi = dl_dcos[:, None] * dcos_dpi
+        dl_du = np.zeros(self.padded_size)
+        nb = self.sup_nbr
+        np.add.at(dl_du, nb[1], g_pi[:, 0])
+        np.add.at(dl_du, nb[0], -g_pi[:, 0])
+        np.add.at(dl_du, nb[3], g_pi[:, 1])
+        np.add.at(dl_du, nb[2], -g_pi[:, 1])
+        lam = lu.solve(dl_du[self.cell_padded], trans="T")
+        dw = weight_derivatives(params).reshape(3, 4, -1)[:, :, self.cells]
+        u_nbr = u[system.neighbour_index]
+        grad = lam[None, :] * (dw * u_nbr[None]).sum(axis=1)
+        grad = grad.ravel() + self.l2 * theta
+        return loss, grad, cos
+
+
+@dataclass
+class LearnResult:
+    """Outcome of :func:`learn`.
+
+    Attributes
+    ----------
+    params : ndarray, shape (3, rows, cols)
+    evaluations : int
+        Objective evaluations (gd: iterations, each one evaluation).
+    seconds : float
+    final_error : float
+    reached_threshold : bool
+    angle_error_rad : ndarray, shape (k,)
+        Per supervised cell, at the final parameters.
+    supervised_cells : ndarray of int, shape (k,)
+        Flat indices of those cells.
+    curve : dict of str -> ndarray
+        ``evaluation``, ``error``, ``mean_angle_rad``, ``max_angle_rad``, ``seconds``.
+    stop_reason : str
+    """
+
+    params: np.ndarray
+    evaluations: int
+    seconds: float
+    final_error: float
+    reached_threshold: bool
+    angle_error_rad: np.ndarray
+    supervised_cells: np.ndarray
+    curve: dict = field(default_factory=dict)
+    stop_reason: str = ""
+
+
+class _Stop(Exception):
+    pass
+
+
+class _Recorder:
+    def __init__(self, settings: LearnSettings, progress: Callable[[int, float], None] | None):
+        self.settings = settings
+        self.progress = progress
+        self.start = time.perf_counter()
+        self.rows: list[tuple[int, float, float, float, float]] = []
+        self.best = (np.inf, None, None)
+        self.reason = "budget"
+
+    def record(self, theta, loss, cos) -> None:
+        ang = angle_errors(cos)
+        elapsed = time.perf_counter() - self.start
+        self.rows.append((len(self.rows) + 1, loss, float(ang.mean()), float(ang.max()), elapsed))
+        if loss < self.best[0]:
+            self.best = (loss, np.array(theta, copy=True), ang)
+        if self.progress is not None:
+            self.progress(len(self.rows), loss)
+        if loss < self.settings.threshold:
+            self.reason = "threshold"
+            raise _Stop
+        if len(self.rows) >= self.settings.max_evaluations:
+            self.reason = "evaluations"
+            raise _Stop
+        if elapsed > self.settings.max_seconds:
+            self.reason = "seconds"
+            raise _Stop
+
+    def curve(self) -> dict:
+        arr = np.array(self.rows, dtype=float).reshape(-1, 5)
+        keys = ("evaluation", "error", "mean_angle_rad", "max_angle_rad", "seconds")
+        return {k: arr[:, n] for n, k in enumerate(keys)}
+
+
+def gradient_descent(
+    value_and_grad: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
+    theta0: np.ndarray,
+    recorder: _Recorder,
+    learning_rate: float,
+) -> None:
+    """The paper's update, oriented to descend: ``t <- t - alpha * de/dt``."""
+    theta = theta0.copy()
+    while True:
+        loss, grad, cos = value_and_grad(theta)
+        recorder.record(theta, loss, cos)
+        theta = theta - learning_rate * grad
+
+
+def learn(
+    occupied: np.ndarray,
+    goal: np.ndarray,
+    supervision: Supervision,
+    settings: LearnSettings | None = None,
+    *,
+    base_params: np.ndarray | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> LearnResult:
+    """Fit per-cell parameters so the field's descent follows the demonstrations.
+
+    Parameters
+    ----------
+    occupied, goal : ndarray of bool, shape (rows, cols)
+    supervision : Supervision
+        From :func:`planner.demos.supervision_from_demos`.
+    settings : LearnSettings, optional
+    base_params : ndarray, shape (3, rows, cols), optional
+        Starting parameters (zeros: the generic field).
+    progress : callable(evaluation, error), optional
+    """
+    settings = settings or LearnSettings()
+    objective = FieldObjective(
+        occupied, goal, supervision, power=settings.power, l2=settings.l2, base_params=base_params
+    )
+    theta0 = objective.initial_theta()
+    recorder = _Recorder(settings, progress)
+
+    def value_and_grad(theta):
+        return objective.evaluate(theta)
+
+    try:
+        if settings.optimizer == "gd":
+            gradient_descent(value_and_grad, theta0, recorder, settings.learning_rate)
+        else:
+
+            def fun(theta):
+                loss, grad, cos = value_and_grad(theta)
+                recorder.record(theta, loss, cos)
+                return loss, grad
+
+            res = minimize(
+                fun,
+                theta0,
+                jac=True,
+                method="L-BFGS-B",
+                options={
+                    "maxfun": settings.max_evaluations + 1,
+                    "maxiter": settings.max_evaluations + 1,
+                    "maxcor": settings.lbfgs_memory,
+                    "ftol": 0.0,
+                    "gtol": 0.0,
+                },
+            )
+            recorder.reason = f"lbfgs: {res.message}"
+    except _Stop:
+        pass
+    loss, theta, ang = recorder.best
+    return LearnResult(
+        params=objective.params(theta),
+        evaluations=len(recorder.rows),
+        seconds=time.perf_counter() - recorder.start,
+        final_error=float(loss),
+        reached_threshold=bool(loss < settings.threshold),
+        angle_error_rad=ang,
+        supervised_cells=objective.sup_cells,
+        curve=recorder.curve(),
+        stop_reason=recorder.reason,
+    )

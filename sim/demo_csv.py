@@ -1,0 +1,176 @@
+"""The demonstration CSV format, written by ``hfnav teleop`` and read by ``learn`` and ``run``.
+
+::
+
+    # hfnav demonstration
+    # scenario: apartment
+    # resolution_m: 0.1
+    # control_rate_hz: 30
+    # seed: 0
+    # input: script:demos/apartment_right.script
+    # units: t_s seconds, x_m y_m metres (world), yaw_rad radians, v_mps m/s, omega_radps rad/s
+    t_s,x_m,y_m,yaw_rad,v_mps,omega_radps,v_cmd_mps,omega_cmd_radps,collisions
+    0.000000,1.000000,2.000000,0.000000,0.000000,0.000000,0.000000,0.000000,0
+
+Lines starting with ``#`` are comments; ``key: value`` comments form the header. Columns
+``t_s,x_m,y_m,yaw_rad`` are required, others optional. Poses are the axle midpoint, ground truth.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "read_demo_csv"]
+
+REQUIRED = ("t_s", "x_m", "y_m", "yaw_rad")
+COLUMNS = ("t_s", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps", "v_cmd_mps", "omega_cmd_radps", "collisions")
+
+
+class DemoCsvError(ValueError):
+    """A demonstration file is missing or malformed; the message names the file."""
+
+
+@dataclass(frozen=True)
+class DemoRecording:
+    """A loaded demonstration.
+
+    Attributes
+    ----------
+    path : Path
+    header : dict of str -> str
+    columns : dict of str -> ndarray (n,)
+    """
+
+    path: Path
+    header: dict = field(default_factory=dict)
+    columns: dict = field(default_factory=dict)
+
+    @property
+    def xy_m(self) -> np.ndarray:
+        """Poses (n, 2), world metres."""
+        return np.column_stack([self.columns["x_m"], self.columns["y_m"]])
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.columns["t_s"]
+
+    @property
+    def yaw_rad(self) -> np.ndarray:
+        return self.columns["yaw_rad"]
+
+    def path_xy_m(self, min_step_m: float = 0.01) -> np.ndarray:
+        """Poses thinned so consecutive points are at least ``min_step_m`` apart (drops standstill)."""
+        xy = self.xy_m
+        keep = [0]
+        for k in range(1, len(xy)):
+            if np.hypot(*(xy[k] - xy[keep[-1]])) >= min_step_m:
+                keep.append(k)
+        if keep[-1] != len(xy) - 1 and np.hypot(*(xy[-1] - xy[keep[-1]])) > 1e-9:
+            keep.append(len(xy) - 1)
+        return xy[keep]
+
+
+def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
+    """Load and validate a demonstration CSV.
+
+    Raises
+    ------
+    DemoCsvError
+        For a missing file, missing columns, non-numeric, NaN or infinite values, fewer than
+        two rows, or time that does not increase.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DemoCsvError(f"{path}: demonstration file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DemoCsvError(f"{path}: cannot read ({exc})") from None
+    header, body = {}, []
+    for line in text.splitlines():
+        if line.startswith("#"):
+            key, sep, value = line[1:].partition(":")
+            if sep:
+                header[key.strip()] = value.strip()
+        elif line.strip():
+            body.append(line)
+    if not body:
+        raise DemoCsvError(f"{path}: no column header line")
+    reader = csv.reader(io.StringIO("\n".join(body)))
+    names = [n.strip() for n in next(reader)]
+    missing = [c for c in REQUIRED if c not in names]
+    if missing:
+        raise DemoCsvError(f"{path}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED)})")
+    rows = []
+    for lineno, row in enumerate(reader, start=2):
+        if len(row) != len(names):
+            raise DemoCsvError(f"{path}: data row {lineno - 1} has {len(row)} fields, expected {len(names)}")
+        try:
+            rows.append([float(v) for v in row])
+        except ValueError:
+            raise DemoCsvError(f"{path}: data row {lineno - 1} has a non-numeric value") from None
+    if len(rows) < 2:
+        raise DemoCsvError(f"{path}: needs at least two poses, found {len(rows)}")
+    data = np.array(rows)
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise DemoCsvError(f"{path}: NaN or infinite value in column {names[c]}, data row {r + 1}")
+    columns = {n: data[:, k] for k, n in enumerate(names)}
+    dt = np.diff(columns["t_s"])
+    if (dt <= 0).any():
+        r = int(np.flatnonzero(dt <= 0)[0])
+        raise DemoCsvError(f"{path}: time does not increase at data row {r + 2}")
+    return DemoRecording(path, header, columns)
+
+
+class DemoWriter:
+    """Writes a demonstration tick by tick, flushed every row, so a killed recording loads.
+
+    Refuses to overwrite an existing file unless ``force``.
+    """
+
+    def __init__(self, path: str | os.PathLike, header: dict, *, force: bool = False):
+        self.path = Path(path)
+        if self.path.exists() and not force:
+            raise FileExistsError(f"{self.path}: exists; pass --force to overwrite")
+        mode = "w" if force else "x"
+        try:
+            self.fh = open(self.path, mode, buffering=1)
+        except FileExistsError:
+            raise FileExistsError(f"{self.path}: exists; pass --force to overwrite") from None
+        self.fh.write("# hfnav demonstration\n")
+        for key, value in header.items():
+            self.fh.write(f"# {key}: {value}\n")
+        self.fh.write(",".join(COLUMNS) + "\n")
+        self.fh.flush()
+        self.rows = 0
+
+    def write(self, **values) -> None:
+        self.fh.write(",".join(_fmt(values.get(c, 0.0)) for c in COLUMNS) + "\n")
+        self.fh.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        if not self.fh.closed:
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+            self.fh.close()
+
+    def __enter__(self) -> DemoWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.6f}"

@@ -1,0 +1,207 @@
+"""Headless episodes: the chair tracks a harmonic field through the physics simulation.
+
+An episode spawns the chair in a fresh :class:`sim.world.World` (so episodes are independent
+and reproducible), extracts the field's path from the chair's pose, and runs the tracker at
+the control rate over 240 Hz physics. It ends when the goal is reached (stopped within the
+goal radius), on a collision (contact with the static scene), when stuck, or at a timeout.
+
+Control uses the ground-truth axle-midpoint pose (perfect localisation); wheel odometry is
+integrated beside it and recorded, so its drift can be reviewed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.field import HarmonicField
+from planner.metrics import hausdorff, mean_deviation
+from planner.policy import descent_directions, extract_path
+from sim.chair import Chair
+from sim.controller import PathTracker
+from sim.planning import PlanningProblem
+from sim.world import PHYSICS_DT_S, World
+
+__all__ = ["EpisodeResult", "plan_path_xy_m", "run_episode"]
+
+TRACE_KEYS = (
+    "t_s", "x_m", "y_m", "yaw_rad", "odom_x_m", "odom_y_m", "odom_yaw_rad",
+    "v_cmd_mps", "omega_cmd_radps", "v_mps", "omega_radps",
+    "wheel_cmd_left_radps", "wheel_cmd_right_radps", "wheel_left_radps", "wheel_right_radps",
+    "clearance_m", "tilt_rad",
+)  # fmt: skip
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics and the recorded trace of one episode.
+
+    ``trace`` maps each of ``TRACE_KEYS`` to an array with one entry per control tick.
+    ``plans`` holds each extracted path (n, 2) in world metres with the tick it was made at.
+    ``collision_events`` lists ``(t_s, body_id)``.
+    """
+
+    field: str
+    reached_goal: bool
+    collisions: int
+    time_s: float
+    path_length_m: float
+    min_clearance_m: float
+    end_reason: str
+    hausdorff_to_demo_m: float | None = None
+    mean_deviation_m: float | None = None
+    wall_seconds: float = 0.0
+    start_xy_m: tuple = ()
+    trace: dict = field(default_factory=dict)
+    plans: list = field(default_factory=list)
+    collision_events: list = field(default_factory=list)
+
+    @property
+    def xy_m(self) -> np.ndarray:
+        return np.column_stack([self.trace["x_m"], self.trace["y_m"]])
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.time_s / self.wall_seconds if self.wall_seconds > 0 else float("inf")
+
+    def metrics(self) -> dict:
+        return {
+            "field": self.field,
+            "reached_goal": self.reached_goal,
+            "collisions": self.collisions,
+            "time_s": round(self.time_s, 4),
+            "path_length_m": round(self.path_length_m, 4),
+            "min_clearance_m": round(self.min_clearance_m, 4),
+            "hausdorff_to_demo_m": None if self.hausdorff_to_demo_m is None else round(self.hausdorff_to_demo_m, 4),
+            "mean_deviation_m": None if self.mean_deviation_m is None else round(self.mean_deviation_m, 4),
+            "end_reason": self.end_reason,
+            "start_xy_m": [round(float(v), 4) for v in self.start_xy_m],
+            "control_ticks": len(self.trace.get("t_s", ())),
+        }
+
+
+def plan_path_xy_m(problem: PlanningProblem, hfield: HarmonicField, xy_m, directions=None) -> np.ndarray:
+    """The field's path from ``xy_m`` to a goal, in world metres (n, 2)."""
+    grid = problem.cspace
+    res = extract_path(hfield, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), directions=directions)
+    path = grid.xy_cell_to_xy_m(res.xy_cell)
+    path[0] = xy_m
+    return path
+
+
+def _footprint_offsets(length_m: float, width_m: float, n: int = 5) -> np.ndarray:
+    xs = np.linspace(-length_m / 2, length_m / 2, n)
+    ys = np.linspace(-width_m / 2, width_m / 2, n)
+    pts = [(x, y) for x in xs for y in (ys[0], ys[-1])] + [(x, y) for x in (xs[0], xs[-1]) for y in ys[1:-1]]
+    return np.array(pts)
+
+
+def run_episode(
+    problem: PlanningProblem,
+    hfield: HarmonicField,
+    *,
+    label: str,
+    start_xy_m,
+    start_yaw_rad: float,
+    demo_xy_m: np.ndarray | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> EpisodeResult:
+    """Drive the chair with ``hfield`` from a start pose; see the module docstring."""
+    sc = problem.scenario
+    params, ctl = sc.chair, sc.controller
+    wall_start = time.perf_counter()
+    start_xy_m = np.asarray(start_xy_m, float)
+    problem.check_start(start_xy_m)
+    directions = descent_directions(hfield)
+    # Grid-only scenarios are walled in at their border; scenes may extend past the grid.
+    raw_distance = problem.grid.obstacle_distance_m(border_is_obstacle=sc.grid_only)
+    footprint = _footprint_offsets(params.length_m, params.width_m)
+    steps_per_tick = max(1, int(round(1.0 / (ctl.control_rate_hz * PHYSICS_DT_S))))
+    dt_tick = steps_per_tick * PHYSICS_DT_S
+    trace = {k: [] for k in TRACE_KEYS}
+    plans, events = [], []
+    with World(sc) as world:
+        chair = Chair(world.client, params, start_xy_m, start_yaw_rad)
+        for _ in range(48):  # settle onto the wheels with the motors holding still
+            chair.apply(PHYSICS_DT_S)
+            world.step()
+        path = plan_path_xy_m(problem, hfield, start_xy_m, directions)
+        plans.append((0, path))
+        tracker = PathTracker(path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m)
+        n_ticks = int(math.ceil(sc.task.timeout_s / dt_tick))
+        reason, collisions = "timeout", 0
+        progress_ref = (start_xy_m.copy(), 0.0)
+        for tick in range(n_ticks):
+            t_s = tick * dt_tick
+            st = chair.state()
+            c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
+            pts = st.xy_m + footprint @ np.array([[c, s], [-s, c]])
+            ij = problem.grid.xy_m_to_ij(pts)
+            inside = problem.grid.contains_ij(ij)
+            ij = np.clip(ij, 0, np.array(raw_distance.shape) - 1)
+            dist = np.where(inside, raw_distance[ij[:, 0], ij[:, 1]], np.inf)
+            clearance = float(dist.min())
+            if tracker.deviation_m(st.xy_m) > ctl.replan_deviation_m and not tracker.stopped:
+                try:
+                    path = plan_path_xy_m(problem, hfield, st.xy_m, directions)
+                    tracker.set_path(path)
+                    plans.append((tick, path))
+                except ValueError:
+                    pass  # off the reachable set for a moment: keep the old path
+            v_cmd, w_cmd = tracker.command(st.xy_m, st.yaw_rad, clearance)
+            row = (
+                t_s, st.xy_m[0], st.xy_m[1], st.yaw_rad, st.odom_xy_m[0], st.odom_xy_m[1], st.odom_yaw_rad,
+                v_cmd, w_cmd, st.v_mps, st.omega_radps, *chair.wheel_command_radps, *st.wheel_radps,
+                clearance, st.tilt_rad,
+            )  # fmt: skip
+            for k, v in zip(TRACE_KEYS, row, strict=True):
+                trace[k].append(float(v))
+            if tracker.stopped and abs(st.v_mps) < 0.02 and abs(st.omega_radps) < 0.05:
+                reason = "goal"
+                break
+            touching = world.contacts(chair.body)
+            if touching:
+                collisions += 1
+                events.append((t_s, touching[0]))
+                reason = "collision"
+                break
+            if st.tilt_rad > 0.35:
+                reason = "tipped"
+                break
+            for _ in range(steps_per_tick):
+                chair.limit(v_cmd, w_cmd, PHYSICS_DT_S)
+                chair.apply(PHYSICS_DT_S)
+                world.step()
+            chair.update_odometry(dt_tick)
+            if t_s - progress_ref[1] >= ctl.stuck_time_s:
+                if np.hypot(*(st.xy_m - progress_ref[0])) < 0.1 and not tracker.stopped:
+                    reason = "stuck"
+                    break
+                progress_ref = (st.xy_m.copy(), t_s)
+            if progress is not None and tick % 30 == 0:
+                progress(t_s)
+    arrays = {k: np.array(v) for k, v in trace.items()}
+    xy = np.column_stack([arrays["x_m"], arrays["y_m"]])
+    length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+    result = EpisodeResult(
+        field=label,
+        reached_goal=reason == "goal",
+        collisions=collisions,
+        time_s=float(arrays["t_s"][-1]) if len(xy) else 0.0,
+        path_length_m=length,
+        min_clearance_m=float(arrays["clearance_m"].min()) if len(xy) else 0.0,
+        end_reason=reason,
+        wall_seconds=time.perf_counter() - wall_start,
+        start_xy_m=tuple(start_xy_m),
+        trace=arrays,
+        plans=plans,
+        collision_events=events,
+    )
+    if demo_xy_m is not None and len(xy) > 1:
+        result.hausdorff_to_demo_m = hausdorff(xy, demo_xy_m, spacing=0.02)
+        result.mean_deviation_m = mean_deviation(xy, demo_xy_m, spacing=0.02)
+    return result

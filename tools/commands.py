@@ -1,0 +1,373 @@
+"""The implementations of ``hfnav field``, ``learn``, ``run`` and ``scenarios``."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner.demos import SupervisionSettings
+from planner.field import SorSettings, solve_field
+from planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
+from planner.learn import LearnResult, LearnSettings
+from planner.policy import validity
+from planner.profile import Profile, load_profile, save_profile
+from tools.common import InputError, Progress, check_writable_dir, check_writable_file, write_json_atomic
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+# -- field --------------------------------------------------------------------------------------
+def _load_map(path: Path) -> tuple[OccupancyGrid, np.ndarray]:
+    if not path.exists():
+        raise MapFormatError(f"{path}: map file not found")
+    if path.suffix.lower() in (".yaml", ".yml"):
+        return load_ros_map(path), None
+    if path.suffix.lower() == ".png":
+        return load_epic_png(path)
+    raise MapFormatError(f"{path}: expected a ROS map YAML (.yaml) or an epic PNG (.png)")
+
+
+def cmd_field(args) -> int:
+    path = Path(args.map)
+    if args.out:
+        check_writable_file(args.out)
+    grid, png_goal = _load_map(path)
+    goal = np.zeros(grid.shape, bool) if png_goal is None else png_goal.copy()
+    if args.goal_xy_m is not None:
+        ij = grid.xy_m_to_ij(np.array(args.goal_xy_m))
+        if not grid.contains_ij(ij):
+            raise InputError(f"{path}: goal ({args.goal_xy_m[0]}, {args.goal_xy_m[1]}) m is off the map")
+        goal[:] = False
+        goal[tuple(ij)] = True
+    if not goal.any():
+        raise InputError(f"{path}: no goal: the map has no goal pixels (255); give --goal-xy-m X Y")
+    cspace = grid.inflate(args.inflate_m) if args.inflate_m else grid
+    if (goal & cspace.occupied).any():
+        raise InputError(f"{path}: the goal lies inside an obstacle (after inflation by {args.inflate_m or 0} m)")
+    params = None
+    if args.params:
+        params = load_profile(args.params).params_for(grid.shape, str(args.params))
+    sor = SorSettings(relaxation=args.sor_relaxation, residual=args.sor_residual, max_sweeps=args.sor_max_sweeps)
+    f = solve_field(cspace.occupied, goal, params, method=args.solver, sor=sor)
+    report = validity(f)
+    out = {
+        "map": str(path),
+        "rows": grid.shape[0],
+        "cols": grid.shape[1],
+        "resolution_m": grid.resolution_m,
+        "free_cells": report.free_cells,
+        "reachable_cells": report.reachable_cells,
+        "valid_cells": report.valid_cells,
+        "valid_fraction": report.valid_fraction,
+        "solver": args.solver,
+        "solve_seconds": round(f.solve_seconds, 6),
+        "solves": f.rounds if args.solver != "sor" else None,
+        "sweeps": f.rounds if args.solver == "sor" else None,
+        "converged": f.converged,
+        "min_log10_u": float(np.min(f.log_u[f.reachable]) / np.log(10)) if f.reachable.any() else None,
+    }
+    if args.out:
+        fd, tmp = tempfile.mkstemp(prefix=".field.", suffix=".npz", dir=Path(args.out).parent)
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(
+                fh, log_u=f.log_u, occupied=cspace.occupied, goal=goal, reachable=f.reachable,
+                resolution_m=grid.resolution_m, origin_xy_m=np.array(grid.origin_xy_m),
+            )  # fmt: skip
+        os.replace(tmp, args.out)
+        out["out"] = str(args.out)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>16}: {v}")
+    return 0
+
+
+# -- scenarios ----------------------------------------------------------------------------------
+def cmd_scenarios(args) -> int:
+    from sim.scenario import ScenarioError, load_scenario
+
+    folder = Path(args.dir) if args.dir else SCENARIO_DIR
+    files = sorted(folder.glob("*.toml"))
+    if not files:
+        raise InputError(f"{folder}: no scenario files (*.toml)")
+    width = max(len(f.stem) for f in files)
+    for f in files:
+        try:
+            sc = load_scenario(f)
+            kind = "grid" if sc.grid_only else "scene"
+            demos = f"{len(sc.train_demos)} demo" + ("s" if len(sc.train_demos) != 1 else "")
+            print(f"{f.stem:<{width}}  {kind:<5}  {demos:<8}  {sc.description}")
+        except ScenarioError as exc:
+            print(f"{f.stem:<{width}}  INVALID  {exc}")
+    return 0
+
+
+# -- learn --------------------------------------------------------------------------------------
+def _supervision(args, scenario) -> SupervisionSettings:
+    sup = scenario.learn.supervision
+    if getattr(args, "supervision", None):
+        sup = SupervisionSettings(**{**sup.__dict__, "mode": args.supervision})
+    return sup
+
+
+def _settings(args, scenario, method: str) -> LearnSettings:
+    s = scenario.learn.settings.__dict__.copy()
+    if method == "paper":
+        s["optimizer"] = "gd"
+    if getattr(args, "max_evaluations", None):
+        s["max_evaluations"] = args.max_evaluations
+    if getattr(args, "max_seconds", None):
+        s["max_seconds"] = args.max_seconds
+    return LearnSettings(**s)
+
+
+def _problem(scenario, progress_label="measuring"):
+    from sim.planning import problem_for
+    from sim.world import World
+
+    if scenario.grid_only:
+        return problem_for(scenario)
+    with World(scenario) as world:
+        return problem_for(scenario, world)
+
+
+def learn_scenario(args, scenario, problem) -> tuple[LearnResult | None, list]:
+    from sim.planning import learn_problem, load_demos
+
+    demos = load_demos(problem, "train")
+    if not demos:
+        return None, []
+    method = args.method or scenario.learn.method
+    settings = _settings(args, scenario, method)
+    bar = Progress(f"learning ({method})", settings.max_evaluations)
+    try:
+        result = learn_problem(
+            problem, [d[0] for d in demos], method=method, supervision=_supervision(args, scenario),
+            settings=settings, progress=lambda n, e: bar.update(n, f"error {e:.3g}"),
+        )  # fmt: skip
+    finally:
+        bar.done()
+    return result, demos
+
+
+def _profile(scenario, problem, result: LearnResult, args, demos) -> Profile:
+    method = args.method or scenario.learn.method
+    return Profile(
+        kind="cells",
+        shape=problem.cspace.shape,
+        resolution_m=problem.cspace.resolution_m,
+        origin_xy_m=problem.cspace.origin_xy_m,
+        params=result.params,
+        provenance={
+            "scenario": str(scenario.path),
+            "scenario_name": scenario.name,
+            "demonstrations": [str(d.file) if d.file else "cells_rc" for d in scenario.train_demos],
+            "method": method,
+            "supervision": _supervision(args, scenario).__dict__,
+            "settings": _settings(args, scenario, method).__dict__,
+            "evaluations": result.evaluations,
+            "seconds": result.seconds,
+            "final_error": result.final_error,
+            "reached_threshold": result.reached_threshold,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        },
+    )
+
+
+def _learn_summary(result: LearnResult) -> dict:
+    return {
+        "evaluations": result.evaluations,
+        "seconds": round(result.seconds, 4),
+        "final_error": result.final_error,
+        "reached_threshold": result.reached_threshold,
+        "mean_angle_rad": float(np.mean(result.angle_error_rad)),
+        "max_angle_rad": float(np.max(result.angle_error_rad)),
+        "supervised_cells": int(len(result.supervised_cells)),
+        "stop_reason": result.stop_reason,
+    }
+
+
+def cmd_learn(args) -> int:
+    from sim.scenario import load_scenario
+
+    out = check_writable_file(args.out)
+    if args.rrd:
+        check_writable_file(args.rrd)
+    scenario = load_scenario(args.scenario)
+    problem = _problem(scenario)
+    result, demos = learn_scenario(args, scenario, problem)
+    if result is None:
+        raise InputError(f"{scenario.path}: no [[demos]] to learn from")
+    save_profile(out, _profile(scenario, problem, result, args, demos))
+    summary = _learn_summary(result)
+    if args.rrd:
+        from sim.rerun_log import RunLog
+
+        log = RunLog(args.rrd, recording_name=f"learn-{scenario.name}")
+        try:
+            log.log_map(problem.grid, problem.cspace)
+            log.log_learning(scenario.name, result, problem.cspace)
+            log.send_blueprint([], learning=[scenario.name])
+        except BaseException:
+            log.abort()
+            raise
+        log.close()
+    if args.json:
+        print(json.dumps({"scenario": scenario.name, "profile": str(out), **summary}))
+    else:
+        print(f"learned {scenario.name}: {summary['evaluations']} evaluations in {summary['seconds']:.2f} s")
+        print(f"  error {summary['final_error']:.3g} (threshold reached: {summary['reached_threshold']})")
+        print(
+            f"  angle error over {summary['supervised_cells']} cells: mean {summary['mean_angle_rad']:.4f} rad, max {summary['max_angle_rad']:.4f} rad"
+        )
+        print(f"  profile: {out}")
+    return 0
+
+
+# -- run ----------------------------------------------------------------------------------------
+def cmd_run(args) -> int:
+    from sim.episode import plan_path_xy_m, run_episode
+    from sim.planning import load_demos
+    from sim.rerun_log import RunLog
+    from sim.scenario import load_scenario
+    from sim.world import World
+    from tools.figures import fields_figure, learning_figure
+
+    scenario = load_scenario(args.scenario)
+    out_dir = check_writable_dir(args.out)
+    problem = _problem(scenario)
+    rng = np.random.default_rng(args.seed)
+    generic = solve_field(problem.cspace.occupied, problem.goal)
+    learned_result, demos, learned_params = None, [], None
+    if args.profile:
+        learned_params = load_profile(args.profile).params_for(problem.cspace.shape, str(args.profile))
+        demos = load_demos(problem, "train")
+    elif not args.no_learn:
+        learned_result, demos = learn_scenario(args, scenario, problem)
+        if learned_result is not None:
+            learned_params = learned_result.params
+    fields = {"generic": generic}
+    if learned_params is not None:
+        fields["learned"] = solve_field(problem.cspace.occupied, problem.goal, learned_params)
+
+    demos_xy_m = [problem.cspace.xy_cell_to_xy_m(d[0]) for d in demos]
+    if demos:
+        xy_cell, rec = demos[0]
+        start_xy = problem.cspace.xy_cell_to_xy_m(xy_cell[0])
+        if rec is not None:
+            start_yaw = float(rec.yaw_rad[0])
+        else:
+            d = xy_cell[1] - xy_cell[0]
+            start_yaw = float(np.arctan2(d[1], d[0]))
+    elif problem.start_xy_m is not None:
+        start_xy, start_yaw = problem.start_xy_m, problem.start_yaw_rad
+    else:
+        raise InputError(f"{scenario.path}: no start: give [task] start_xy_m or a demonstration")
+    jitter = float(args.start_jitter_m)
+    if jitter > 0:
+        start_xy = np.asarray(start_xy) + rng.uniform(-jitter, jitter, 2)
+    problem.check_start(start_xy)
+
+    episodes = []
+    bar = Progress("driving", len(fields) * scenario.task.timeout_s, unit=" s")
+    offset = 0.0
+    try:
+        for label, f in fields.items():
+            ep = run_episode(
+                problem, f, label=label, start_xy_m=start_xy, start_yaw_rad=start_yaw,
+                demo_xy_m=demos_xy_m[0] if demos_xy_m else None,
+                progress=lambda t, o=offset: bar.update(o + t, label),
+            )  # fmt: skip
+            offset += scenario.task.timeout_s
+            episodes.append(ep)
+    finally:
+        bar.done()
+
+    name = scenario.name
+    rrd_path = out_dir / f"{name}.rrd"
+    log = RunLog(rrd_path, recording_name=f"run-{name}")
+    try:
+        log.log_map(problem.grid, problem.cspace)
+        with World(scenario) as world:
+            log.log_scene(world.boxes)
+        log.log_demos(demos_xy_m)
+        for label, f in fields.items():
+            from planner.policy import descent_directions
+
+            log.log_field(label, problem.cspace, f, descent_directions(f))
+            log.log_plan(label, plan_path_xy_m(problem, f, start_xy))
+        for ep in episodes:
+            log.log_episode(ep.field, ep, scenario.chair)
+        if learned_result is not None:
+            log.log_learning(name, learned_result, problem.cspace)
+        log.send_blueprint(list(fields), learning=[name] if learned_result is not None else [])
+    except BaseException:
+        log.abort()
+        raise
+    log.close()
+
+    figures = []
+    panels = [
+        {"label": f"{label} field", "field": f, "demos": demos_xy_m, "driven": ep.xy_m}
+        for (label, f), ep in zip(fields.items(), episodes, strict=True)
+    ]
+    figures.append(fields_figure(out_dir / f"{name}_fields.png", problem.cspace, panels, title=name))
+    if learned_result is not None:
+        figures.append(
+            learning_figure(out_dir / f"{name}_learning.png", {name: learned_result.curve}, title=f"{name}: learning")
+        )
+
+    report = {
+        "scenario": name,
+        "scenario_file": str(scenario.path),
+        "seed": args.seed,
+        "grid": {
+            "rows": problem.grid.shape[0],
+            "cols": problem.grid.shape[1],
+            "resolution_m": problem.grid.resolution_m,
+            "origin_xy_m": list(problem.grid.origin_xy_m),
+            "inflation_m": scenario.grid.inflate_m
+            if scenario.grid_only
+            else (scenario.grid.inflate_m or scenario.chair.inflation_radius_m),
+            "valid_fraction": {label: validity(f).valid_fraction for label, f in fields.items()},
+        },
+        "learn": _learn_summary(learned_result) if learned_result is not None else None,
+        "profile": str(args.profile) if args.profile else None,
+        "episodes": [{**ep.metrics(), "realtime_factor": round(ep.realtime_factor, 2)} for ep in episodes],
+        "outputs": {"rrd": str(rrd_path), "figures": [str(p) for p in figures]},
+    }
+    json_path = write_json_atomic(out_dir / f"{name}.json", report)
+    _print_run_summary(report, json_path, rrd_path, figures)
+    ok = all(ep.reached_goal and ep.collisions == 0 for ep in episodes)
+    return 0 if ok else 1
+
+
+def _print_run_summary(report, json_path, rrd_path, figures) -> None:
+    lr = report["learn"]
+    print(
+        f"scenario {report['scenario']}: grid {report['grid']['rows']}x{report['grid']['cols']} at {report['grid']['resolution_m']} m"
+    )
+    if lr:
+        print(
+            f"learned: {lr['evaluations']} evaluations, {lr['seconds']:.2f} s, error {lr['final_error']:.3g}, mean angle error {lr['mean_angle_rad']:.3f} rad"
+        )
+    head = f"{'field':<9} {'reached':>7} {'collisions':>10} {'time_s':>7} {'length_m':>8} {'clearance_m':>11} {'hausdorff_m':>11}"
+    print(head)
+    for ep in report["episodes"]:
+        h = ep["hausdorff_to_demo_m"]
+        print(
+            f"{ep['field']:<9} {str(ep['reached_goal']):>7} {ep['collisions']:>10} {ep['time_s']:>7.1f} "
+            f"{ep['path_length_m']:>8.2f} {ep['min_clearance_m']:>11.2f} {('-' if h is None else f'{h:.3f}'):>11}"
+        )
+    print(f"wrote {json_path}")
+    print(f"wrote {rrd_path}  (review: rerun {rrd_path})")
+    for f in figures:
+        print(f"wrote {f}")
+    sys.stdout.flush()
