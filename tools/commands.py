@@ -283,7 +283,7 @@ def cmd_run(args) -> int:
             ep = run_episode(
                 problem, f, label=label, start_xy_m=start_xy, start_yaw_rad=start_yaw,
                 demo_xy_m=demos_xy_m[0] if demos_xy_m else None,
-                progress=lambda t, o=offset: bar.update(o + t, label),
+                progress=lambda t, o=offset, lab=label: bar.update(o + t, lab),
             )  # fmt: skip
             offset += scenario.task.timeout_s
             episodes.append(ep)
