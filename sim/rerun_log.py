@@ -54,13 +54,26 @@ class RunLog:
     path : path of the ``.rrd`` to write
     application_id : str
     recording_name : str
+    live_url : str, optional
+        Also stream to a Rerun viewer at this address (``rerun+http://127.0.0.1:9876/proxy``).
     """
 
-    def __init__(self, path: str | os.PathLike, *, application_id: str = "hfnav", recording_name: str = "run"):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        application_id: str = "hfnav",
+        recording_name: str = "run",
+        live_url: str | None = None,
+    ):
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp")
         self.rec = rr.RecordingStream(application_id, recording_id=recording_name)
-        self.rec.save(str(self._tmp))
+        if live_url:
+            # Stream to a running viewer (``rerun``) while also writing the file.
+            self.rec.set_sinks(rr.FileSink(str(self._tmp)), rr.GrpcSink(live_url))
+        else:
+            self.rec.save(str(self._tmp))
         self.rec.send_recording_name(recording_name)
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.closed = False

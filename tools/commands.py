@@ -371,3 +371,99 @@ def _print_run_summary(report, json_path, rrd_path, figures) -> None:
     for f in figures:
         print(f"wrote {f}")
     sys.stdout.flush()
+
+
+# -- teleop -------------------------------------------------------------------------------------
+def cmd_teleop(args) -> int:
+    import signal
+
+    from sim import import_pybullet
+    from sim.demo_csv import DemoWriter
+    from sim.planning import problem_for
+    from sim.rerun_log import RunLog
+    from sim.scenario import load_scenario
+    from sim.teleop import GamepadInput, GuiInput, ScriptInput, TerminalInput, teleop
+    from sim.world import World
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    rrd = out.with_suffix(".rrd")
+    check_writable_file(out, force=args.force)
+    check_writable_file(rrd, force=True)
+    kind = args.input
+    source = None
+    if kind.startswith("script:"):
+        source = ScriptInput(Path(kind[len("script:") :]))
+    elif kind == "terminal":
+        if not sys.stdin.isatty():
+            raise InputError("--input terminal needs a terminal on standard input; use --input script:FILE when scripted")
+    elif kind not in ("gui", "gamepad"):
+        raise InputError(f"--input must be terminal, gui, gamepad or script:FILE, got '{kind}'")
+    if scenario.task.start_xy_m is None:
+        raise InputError(f"{scenario.path}: teleop needs [task] start_xy_m")
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    pb = import_pybullet()
+    with World(scenario, gui=(kind == "gui")) as world:
+        problem = problem_for(scenario, None if scenario.grid_only else world)
+        if kind == "terminal":
+            source = TerminalInput()
+        elif kind == "gui":
+            source = GuiInput(pb, world.client)
+        elif kind == "gamepad":
+            try:
+                source = GamepadInput(scenario.chair.max_speed_mps, scenario.chair.max_yaw_rate_radps)
+            except OSError as exc:
+                raise InputError(str(exc)) from None
+        header = {
+            "scenario": scenario.name,
+            "scenario_file": str(scenario.path),
+            "resolution_m": problem.grid.resolution_m,
+            "control_rate_hz": scenario.controller.control_rate_hz,
+            "physics_rate_hz": 240,
+            "seed": args.seed,
+            "input": source.describe(),
+            "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; v_mps m/s; omega_radps rad/s",
+        }
+        log = RunLog(rrd, recording_name=f"teleop-{scenario.name}", live_url=args.live)
+        log.log_map(problem.grid, problem.cspace)
+        log.log_scene(world.boxes)
+        log.log_chair_shape("teleop", scenario.chair)
+        log.send_blueprint(["teleop"])
+        interactive = kind != "script" and sys.stderr.isatty()
+
+        def status(t_s, st, latch, collisions):
+            if interactive and int(t_s * 30) % 6 == 0:
+                sys.stderr.write(
+                    f"\rt {t_s:6.1f} s  v {latch.v_mps:+.2f} m/s  omega {latch.omega_radps:+.2f} rad/s"
+                    f"  at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}   "
+                )
+                sys.stderr.flush()
+
+        if interactive:
+            sys.stderr.write("keys: w/up faster, s/down slower, a/left turn left, d/right turn right, space stop, q quit\n")
+        result = None
+        try:
+            with DemoWriter(out, header, force=args.force) as writer:
+                result = teleop(
+                    scenario, source, writer, world=world, start_xy_m=np.array(scenario.task.start_xy_m),
+                    start_yaw_rad=scenario.task.start_yaw_rad, log=log, max_duration_s=args.max_duration_s,
+                    stop_at_goal=args.stop_at_goal, status=status,
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            pass
+        finally:
+            source.close()
+            if interactive:
+                sys.stderr.write("\n")
+            log.close()
+    from sim.demo_csv import read_demo_csv
+
+    rec = read_demo_csv(out)
+    print(f"recorded {len(rec.t_s)} ticks, {rec.t_s[-1]:.1f} s, to {out} (and {rrd})")
+    if result is not None:
+        print(f"  collisions {result.collisions}, reached goal {result.reached_goal}, ended by {result.end_reason}")
+    return 0
