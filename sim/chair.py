@@ -138,9 +138,10 @@ def chair_urdf(p: ChairParams) -> str:
             f'      <geometry><cylinder radius="{r}" length="0.06"/></geometry>',
             '      <material name="tyre"><color rgba="0.05 0.05 0.05 1"/></material>',
             "    </visual>",
-            '    <collision><origin rpy="1.5707963 0 0"/>',
-            f'      <geometry><cylinder radius="{r}" length="0.06"/></geometry>',
-            "    </collision>",
+            # A sphere rolls on the floor with one stable contact, where Bullet's cylinder
+            # contact wanders and lets the chair yaw with the wheels turning equally. The wheels
+            # touch only the floor; the chassis box (full width) carries contact with the scene.
+            f'    <collision><geometry><sphere radius="{r}"/></geometry></collision>',
             "  </link>",
             f'  <joint name="{side}_wheel_joint" type="continuous">',
             '    <parent link="base"/>',
@@ -235,9 +236,8 @@ class Chair:
             self.joint[name] = j
         self.wheels = (self.joint["left_wheel_joint"], self.joint["right_wheel_joint"])
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=client)):
-            pb.setCollisionFilterGroupMask(
-                self.body, link, CHAIR_GROUP, SCENE_GROUP | FLOOR_GROUP, physicsClientId=client
-            )
+            mask = FLOOR_GROUP if link in self.wheels else SCENE_GROUP | FLOOR_GROUP
+            pb.setCollisionFilterGroupMask(self.body, link, CHAIR_GROUP, mask, physicsClientId=client)
         for name, j in self.joint.items():
             if name.endswith("_caster_joint"):
                 pb.changeDynamics(

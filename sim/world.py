@@ -89,6 +89,8 @@ class World:
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pb.setTimeStep(PHYSICS_DT_S, physicsClientId=self.client)
+        # Pairs collide only if each one's group is in the other's mask (PyBullet's default is OR).
+        pb.setPhysicsEngineParameter(collisionFilterMode=0, physicsClientId=self.client)
         self.plane = pb.loadURDF("plane.urdf", physicsClientId=self.client)
         pb.setCollisionFilterGroupMask(self.plane, -1, FLOOR_GROUP, -1, physicsClientId=self.client)
         self.static_bodies: list[int] = []
@@ -239,4 +241,5 @@ class World:
         """Static bodies (not the floor) in contact with ``body``."""
         pts = self.pb.getContactPoints(bodyA=body, physicsClientId=self.client)
         statics = set(self.static_bodies)
-        return sorted({p[2] for p in pts if p[2] in statics})
+        # Bullet also reports points within its contact margin; only touching counts.
+        return sorted({p[2] for p in pts if p[2] in statics and p[8] <= 0.0})

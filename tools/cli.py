@@ -62,12 +62,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("teleop", help="drive the chair yourself and record a demonstration CSV (and .rrd)")
     p.add_argument("scenario", help="scenario TOML file (its [task] start is where you start)")
-    p.add_argument("--out", required=True, metavar="DEMO.csv", help="demonstration to write; DEMO.rrd is written beside it")
-    p.add_argument("--input", default="terminal", metavar="SOURCE", help="terminal (default), gui, gamepad, or script:FILE")
-    p.add_argument("--live", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", metavar="URL", help="stream to a running Rerun viewer")
+    p.add_argument(
+        "--out", required=True, metavar="DEMO.csv", help="demonstration to write; DEMO.rrd is written beside it"
+    )
+    p.add_argument(
+        "--input", default="terminal", metavar="SOURCE", help="terminal (default), gui, gamepad, or script:FILE"
+    )
+    p.add_argument(
+        "--live",
+        nargs="?",
+        const="rerun+http://127.0.0.1:9876/proxy",
+        metavar="URL",
+        help="stream to a running Rerun viewer",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing DEMO.csv")
     p.add_argument("--seed", type=int, default=0, help="recorded in the header (the simulation is deterministic)")
-    p.add_argument("--max-duration-s", type=float, default=600.0, metavar="S", help="end the recording after this many seconds")
+    p.add_argument(
+        "--max-duration-s", type=float, default=600.0, metavar="S", help="end the recording after this many seconds"
+    )
     p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
 
     p = sub.add_parser("scenarios", help="list the shipped scenarios, a line each")

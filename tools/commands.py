@@ -396,7 +396,9 @@ def cmd_teleop(args) -> int:
         source = ScriptInput(Path(kind[len("script:") :]))
     elif kind == "terminal":
         if not sys.stdin.isatty():
-            raise InputError("--input terminal needs a terminal on standard input; use --input script:FILE when scripted")
+            raise InputError(
+                "--input terminal needs a terminal on standard input; use --input script:FILE when scripted"
+            )
     elif kind not in ("gui", "gamepad"):
         raise InputError(f"--input must be terminal, gui, gamepad or script:FILE, got '{kind}'")
     if scenario.task.start_xy_m is None:
@@ -444,7 +446,9 @@ def cmd_teleop(args) -> int:
                 sys.stderr.flush()
 
         if interactive:
-            sys.stderr.write("keys: w/up faster, s/down slower, a/left turn left, d/right turn right, space stop, q quit\n")
+            sys.stderr.write(
+                "keys: w/up faster, s/down slower, a/left turn left, d/right turn right, space stop, q quit\n"
+            )
         result = None
         try:
             with DemoWriter(out, header, force=args.force) as writer:
