@@ -277,13 +277,15 @@ class Chair:
         )
 
     def update_odometry(self, dt_s: float) -> None:
-        """Integrate wheel speeds over ``dt_s`` (midpoint rule)."""
-        st = self.state()
-        yaw_mid = self.odom_yaw_rad + 0.5 * st.omega_radps * dt_s
-        self.odom_xy_m += st.v_mps * dt_s * np.array([math.cos(yaw_mid), math.sin(yaw_mid)])
-        self.odom_yaw_rad = math.atan2(
-            math.sin(self.odom_yaw_rad + st.omega_radps * dt_s), math.cos(self.odom_yaw_rad + st.omega_radps * dt_s)
-        )
+        """Integrate the wheel speeds over ``dt_s`` (midpoint rule); call after every physics step."""
+        pb = self.pb
+        (_, wl, _, _), (_, wr, _, _) = pb.getJointStates(self.body, self.wheels, physicsClientId=self.client)
+        r, track = self.params.wheel_radius_m, self.params.track_m
+        v, omega = r * (wl + wr) / 2, r * (wr - wl) / track
+        yaw_mid = self.odom_yaw_rad + 0.5 * omega * dt_s
+        self.odom_xy_m += v * dt_s * np.array([math.cos(yaw_mid), math.sin(yaw_mid)])
+        yaw = self.odom_yaw_rad + omega * dt_s
+        self.odom_yaw_rad = math.atan2(math.sin(yaw), math.cos(yaw))
 
     # -- actuation ----------------------------------------------------------------------------
     def limit(self, v_mps: float, omega_radps: float, dt_s: float) -> np.ndarray:

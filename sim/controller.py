@@ -6,6 +6,11 @@ Pure logic (no PyBullet): poses in, ``(v, omega)`` out.
   chair (searched forward from the last one, so a path that doubles back is not cut short).
 * Speed: reduced with the heading error, near obstacles (by clearance), and when approaching
   the goal (``v <= sqrt(2 a d)``), so the chair arrives without overshoot.
+* Footprint check: the 2D field plans for a disc of the chair's half width, but the chair is
+  a rectangle whose corners swing out when it turns in a doorway. Each tick, a small set of
+  commands around the tracking command is rolled out over ``check_horizon_s`` and the one
+  closest to it whose footprint keeps ``footprint_margin_m`` from every obstacle is taken (the
+  obstacle-footprint critic of DWB-style controllers).
 * Stopping: inside ``goal_radius_m`` the controller latches a stop and never restarts. Regulated
   Pure Pursuit oscillates at the goal because the look-ahead point collapses onto a goal the
   robot has overshot and it turns back; here the look-ahead never extends past the goal, the
@@ -15,6 +20,7 @@ Pure logic (no PyBullet): poses in, ``(v, omega)`` out.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +42,8 @@ class ControllerSettings:
     approach_decel_mps2: float = 0.5
     replan_deviation_m: float = 0.25
     stuck_time_s: float = 10.0
+    check_horizon_s: float = 1.2
+    footprint_margin_m: float = 0.04
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.control_rate_hz <= 50.0:
@@ -65,10 +73,18 @@ class PathTracker:
     """
 
     def __init__(
-        self, path_xy_m: np.ndarray, settings: ControllerSettings, *, max_speed_mps: float, goal_radius_m: float
+        self,
+        path_xy_m: np.ndarray,
+        settings: ControllerSettings,
+        *,
+        max_speed_mps: float,
+        goal_radius_m: float,
+        accel_limits: tuple[float, float] = (np.inf, np.inf),
     ):
         self.settings = settings
         self.max_speed_mps = max_speed_mps
+        self.accel_limits = accel_limits
+        self.current = (0.0, 0.0)
         self.goal_radius_m = goal_radius_m
         self.stopped = False
         self.set_path(path_xy_m)
@@ -86,21 +102,30 @@ class PathTracker:
     def goal_xy_m(self) -> np.ndarray:
         return self.path[-1]
 
+    def _project(self, xy_m: np.ndarray) -> tuple[float, float, int]:
+        """Closest point on the path's segments near the current progress: (arclength, distance, segment)."""
+        lo = self.index
+        hi = min(len(self.path), lo + 200)
+        if hi - lo < 2:
+            d = float(np.hypot(*(self.path[-1] - xy_m)))
+            return float(self.arclength[-1]), d, len(self.path) - 1
+        a, b = self.path[lo : hi - 1], self.path[lo + 1 : hi]
+        ab = b - a
+        denom = np.maximum((ab * ab).sum(axis=1), 1e-18)
+        f = np.clip(((xy_m - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
+        closest = a + f[:, None] * ab
+        dist = np.hypot(*(closest - xy_m).T)
+        k = int(np.argmin(dist))
+        s = self.arclength[lo + k] + f[k] * (self.arclength[lo + k + 1] - self.arclength[lo + k])
+        return float(s), float(dist[k]), lo + k
+
     def deviation_m(self, xy_m: np.ndarray) -> float:
         """Distance from ``xy_m`` to the path near the current progress point."""
-        lo = self.index
-        hi = min(len(self.path), lo + 200)
-        return float(np.hypot(*(self.path[lo:hi] - xy_m).T).min())
-
-    def _advance(self, xy_m: np.ndarray) -> None:
-        lo = self.index
-        hi = min(len(self.path), lo + 200)
-        d = np.hypot(*(self.path[lo:hi] - xy_m).T)
-        self.index = lo + int(np.argmin(d))
+        return self._project(xy_m)[1]
 
     def lookahead_point(self, xy_m: np.ndarray) -> np.ndarray:
-        self._advance(xy_m)
-        target_s = self.arclength[self.index] + self.settings.lookahead_m
+        s, _, self.index = self._project(xy_m)
+        target_s = s + self.settings.lookahead_m
         k = int(np.searchsorted(self.arclength, target_s))
         if k >= len(self.path):
             return self.path[-1]
@@ -108,11 +133,73 @@ class PathTracker:
         f = (target_s - s0) / (s1 - s0) if s1 > s0 else 0.0
         return self.path[k - 1] + f * (self.path[k] - self.path[k - 1])
 
-    def command(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:
+    def command(
+        self,
+        xy_m: np.ndarray,
+        yaw_rad: float,
+        clearance_m: float,
+        footprint_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+        footprint_offsets_m: np.ndarray | None = None,
+        current: tuple[float, float] | None = None,
+    ) -> tuple[float, float]:
         """``(v_mps, omega_radps)`` for the chair at ``xy_m``, ``yaw_rad``.
 
         ``clearance_m`` is the distance from the chair's footprint to the nearest obstacle.
+        ``footprint_clearance`` maps world points (n, 2) to their distance to the nearest
+        obstacle; with ``footprint_offsets_m`` (k, 2), the footprint's points in the chair
+        frame, it enables the footprint check. ``current`` is the (v, omega) being applied now.
         """
+        if current is not None:
+            self.current = current
+        v, omega = self._track(xy_m, yaw_rad, clearance_m)
+        if footprint_clearance is None or footprint_offsets_m is None or (v == 0.0 and omega == 0.0):
+            return v, omega
+        return self._safe(xy_m, yaw_rad, v, omega, footprint_clearance, footprint_offsets_m)
+
+    def _safe(self, xy_m, yaw_rad, v, omega, clearance_fn, offsets):
+        s = self.settings
+        cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
+        cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
+        steps = 6
+        dt = s.check_horizon_s / steps
+        n = len(cands)
+        x = np.full(n, xy_m[0], float)
+        y = np.full(n, xy_m[1], float)
+        th = np.full(n, yaw_rad, float)
+        worst = np.full(n, np.inf)
+        # Roll out with the chair's acceleration limits from its present command.
+        cur_v = np.full(n, self.current[0])
+        cur_w = np.full(n, self.current[1])
+        av, aw = self.accel_limits
+        for _ in range(steps):
+            cur_v = cur_v + np.clip(cands[:, 0] - cur_v, -av * dt, av * dt)
+            cur_w = cur_w + np.clip(cands[:, 1] - cur_w, -aw * dt, aw * dt)
+            th_mid = th + 0.5 * cur_w * dt
+            x = x + cur_v * dt * np.cos(th_mid)
+            y = y + cur_v * dt * np.sin(th_mid)
+            th = th + cur_w * dt
+            c, sn = np.cos(th), np.sin(th)
+            px = x[:, None] + c[:, None] * offsets[None, :, 0] - sn[:, None] * offsets[None, :, 1]
+            py = y[:, None] + sn[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]
+            d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(n, -1).min(axis=1)
+            worst = np.minimum(worst, d)
+        now = float(
+            clearance_fn(
+                xy_m
+                + offsets @ np.array([[math.cos(yaw_rad), math.sin(yaw_rad)], [-math.sin(yaw_rad), math.cos(yaw_rad)]])
+            ).min()
+        )
+        # Safe: keeps the margin, or (already inside it) gets no closer than it is now.
+        ok = worst >= min(s.footprint_margin_m, now)
+        if ok[0]:
+            return float(cands[0, 0]), float(cands[0, 1])
+        if not ok.any():
+            return 0.0, 0.0
+        cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2
+        k = int(np.argmin(np.where(ok, cost, np.inf)))
+        return float(cands[k, 0]), float(cands[k, 1])
+
+    def _track(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:
         s = self.settings
         to_goal = float(np.hypot(*(self.goal_xy_m - xy_m)))
         if self.stopped or to_goal <= self.goal_radius_m:

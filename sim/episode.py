@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from planner.field import HarmonicField
 from planner.metrics import hausdorff, mean_deviation
@@ -26,7 +27,7 @@ from sim.controller import PathTracker
 from sim.planning import PlanningProblem
 from sim.world import PHYSICS_DT_S, World
 
-__all__ = ["EpisodeResult", "plan_path_xy_m", "run_episode"]
+__all__ = ["EpisodeResult", "plan_path_xy_m", "random_starts", "run_episode"]
 
 TRACE_KEYS = (
     "t_s", "x_m", "y_m", "yaw_rad", "odom_x_m", "odom_y_m", "odom_yaw_rad",
@@ -93,6 +94,32 @@ def plan_path_xy_m(problem: PlanningProblem, hfield: HarmonicField, xy_m, direct
     return path
 
 
+def obstacle_clearance(grid, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """A function: world points (n, 2) -> exact distance (n,) to the nearest occupied cell's square.
+
+    The four nearest occupied cell centres are looked up in a k-d tree and the distance to each
+    one's square is computed exactly (the nearest square is always among them on a grid).
+    """
+    occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
+    cells = np.argwhere(occ) - (1 if border else 0)
+    if len(cells) == 0:
+        return lambda pts: np.full(len(pts), np.inf)
+    centres = grid.ij_to_xy_m(cells)
+    tree = cKDTree(centres)
+    half = 0.5 * grid.resolution_m
+    k = min(4, len(centres))
+
+    def clearance(points_xy_m: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points_xy_m, float).reshape(-1, 2)
+        _, idx = tree.query(pts, k=k)
+        idx = idx.reshape(len(pts), k)
+        d = np.abs(centres[idx] - pts[:, None, :]) - half
+        box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0))
+        return box.min(axis=1)
+
+    return clearance
+
+
 def _footprint_offsets(length_m: float, width_m: float, n: int = 5) -> np.ndarray:
     xs = np.linspace(-length_m / 2, length_m / 2, n)
     ys = np.linspace(-width_m / 2, width_m / 2, n)
@@ -117,9 +144,8 @@ def run_episode(
     start_xy_m = np.asarray(start_xy_m, float)
     problem.check_start(start_xy_m)
     directions = descent_directions(hfield)
-    # Grid-only scenarios are walled in at their border; scenes may extend past the grid.
-    raw_distance = problem.grid.obstacle_distance_m(border_is_obstacle=sc.grid_only)
     footprint = _footprint_offsets(params.length_m, params.width_m)
+    clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only)
     steps_per_tick = max(1, int(round(1.0 / (ctl.control_rate_hz * PHYSICS_DT_S))))
     dt_tick = steps_per_tick * PHYSICS_DT_S
     trace = {k: [] for k in TRACE_KEYS}
@@ -131,7 +157,10 @@ def run_episode(
             world.step()
         path = plan_path_xy_m(problem, hfield, start_xy_m, directions)
         plans.append((0, path))
-        tracker = PathTracker(path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m)
+        tracker = PathTracker(
+            path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m,
+            accel_limits=(params.max_accel_mps2, params.max_yaw_accel_radps2),
+        )  # fmt: skip
         n_ticks = int(math.ceil(sc.task.timeout_s / dt_tick))
         reason, collisions = "timeout", 0
         progress_ref = (start_xy_m.copy(), 0.0)
@@ -140,11 +169,7 @@ def run_episode(
             st = chair.state()
             c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
             pts = st.xy_m + footprint @ np.array([[c, s], [-s, c]])
-            ij = problem.grid.xy_m_to_ij(pts)
-            inside = problem.grid.contains_ij(ij)
-            ij = np.clip(ij, 0, np.array(raw_distance.shape) - 1)
-            dist = np.where(inside, raw_distance[ij[:, 0], ij[:, 1]], np.inf)
-            clearance = float(dist.min())
+            clearance = max(float(clearance_at(pts).min()), 0.0)
             if tracker.deviation_m(st.xy_m) > ctl.replan_deviation_m and not tracker.stopped:
                 try:
                     path = plan_path_xy_m(problem, hfield, st.xy_m, directions)
@@ -152,7 +177,9 @@ def run_episode(
                     plans.append((tick, path))
                 except ValueError:
                     pass  # off the reachable set for a moment: keep the old path
-            v_cmd, w_cmd = tracker.command(st.xy_m, st.yaw_rad, clearance)
+            v_cmd, w_cmd = tracker.command(
+                st.xy_m, st.yaw_rad, clearance, clearance_at, footprint, current=tuple(chair.command)
+            )
             row = (
                 t_s, st.xy_m[0], st.xy_m[1], st.yaw_rad, st.odom_xy_m[0], st.odom_xy_m[1], st.odom_yaw_rad,
                 v_cmd, w_cmd, st.v_mps, st.omega_radps, *chair.wheel_command_radps, *st.wheel_radps,
@@ -176,7 +203,7 @@ def run_episode(
                 chair.limit(v_cmd, w_cmd, PHYSICS_DT_S)
                 chair.apply(PHYSICS_DT_S)
                 world.step()
-            chair.update_odometry(dt_tick)
+                chair.update_odometry(PHYSICS_DT_S)
             if t_s - progress_ref[1] >= ctl.stuck_time_s:
                 if np.hypot(*(st.xy_m - progress_ref[0])) < 0.1 and not tracker.stopped:
                     reason = "stuck"
@@ -205,3 +232,24 @@ def run_episode(
         result.hausdorff_to_demo_m = hausdorff(xy, demo_xy_m, spacing=0.02)
         result.mean_deviation_m = mean_deviation(xy, demo_xy_m, spacing=0.02)
     return result
+
+
+def random_starts(problem: PlanningProblem, n: int, rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
+    """``n`` random start poses ``(xy_m, yaw_rad)`` from which the chair can reach the goal.
+
+    A start is a goal-connected C-space cell with room to turn in place (clearance at least
+    the chair's half diagonal plus its margin), at a uniformly random heading, and at least
+    a metre from the goal.
+    """
+    p = problem.scenario.chair
+    turn_radius = 0.5 * float(np.hypot(p.length_m, p.width_m)) + p.inflation_margin_m
+    clearance = problem.grid.obstacle_distance_m(border_is_obstacle=problem.scenario.grid_only)
+    ok = problem.reachable & ~problem.goal & (clearance >= turn_radius)
+    cells = np.argwhere(ok)
+    xy = problem.cspace.ij_to_xy_m(cells)
+    far = np.hypot(*(xy[:, None, :] - problem.goal_xy_m[None]).transpose(2, 0, 1)).min(axis=1) >= 1.0
+    cells, xy = cells[far], xy[far]
+    if len(cells) == 0:
+        raise ValueError(f"{problem.scenario.path}: no free start with room to turn")
+    picks = rng.choice(len(cells), size=n, replace=len(cells) < n)
+    return [(xy[k], float(rng.uniform(-np.pi, np.pi))) for k in picks]

@@ -196,7 +196,7 @@ class RunLog:
             columns=rr.Transform3D.columns(translation=trans, quaternion=quats),
         )
         xy = np.column_stack([tr["x_m"], tr["y_m"]])
-        stride = max(1, len(t) // 300)
+        stride = max(1, len(t) // 60)  # about 60 snapshots: the strip grows, so this bounds the size
         for k in range(stride, len(t) + stride, stride):
             k = min(k, len(t))
             self.rec.set_time("sim_time", duration=float(t[k - 1]))

@@ -370,7 +370,6 @@ def _load(path: Path) -> Scenario:
     goal = t.get("goal_xy_m")
     goals: tuple = ()
     if goal is not None:
-        t.used.discard("goal_xy_m")
         if isinstance(goal, list) and goal and isinstance(goal[0], list):
             goals = tuple(_Table({"goal_xy_m": gg}, "task", path).vector("goal_xy_m", 2) for gg in goal)
         else:

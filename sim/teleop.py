@@ -342,6 +342,7 @@ def teleop(
             chair.limit(latch.v_mps, latch.omega_radps, PHYSICS_DT_S)
             chair.apply(PHYSICS_DT_S)
             world.step()
+            chair.update_odometry(PHYSICS_DT_S)
         if source.realtime:
             delay = wall0 + (tick + 1) * dt - time.perf_counter()
             if delay > 0:

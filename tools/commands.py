@@ -79,6 +79,7 @@ def cmd_field(args) -> int:
                 fh, log_u=f.log_u, occupied=cspace.occupied, goal=goal, reachable=f.reachable,
                 resolution_m=grid.resolution_m, origin_xy_m=np.array(grid.origin_xy_m),
             )  # fmt: skip
+        os.chmod(tmp, 0o644)
         os.replace(tmp, args.out)
         out["out"] = str(args.out)
     if args.json:

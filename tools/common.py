@@ -93,6 +93,7 @@ def write_json_atomic(path: str | os.PathLike, data) -> Path:
         with os.fdopen(fd, "w") as fh:
             json.dump(_clean(data), fh, indent=2)
             fh.write("\n")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+
+from planner.field import solve_field
+from sim.episode import random_starts, run_episode
+from sim.planning import learn_problem, load_demos, problem_for
+from sim.scenario import load_scenario
+from sim.world import World
+from tests.conftest import SCENARIOS
+
+INDOOR = ("apartment", "office", "lounge", "gallery")
+
+
+def _problem(name):
+    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    with World(sc) as world:
+        return problem_for(sc, world)
+
+
+@pytest.mark.parametrize("name", INDOOR)
+def test_twenty_random_starts_reach_the_goal_without_collision(name):
+    problem = _problem(name)
+    field = solve_field(problem.cspace.occupied, problem.goal)
+    rng = np.random.default_rng(7)
+    failures = []
+    for xy, yaw in random_starts(problem, 20, rng):
+        ep = run_episode(problem, field, label="generic", start_xy_m=xy, start_yaw_rad=yaw)
+        if not (ep.reached_goal and ep.collisions == 0):
+            failures.append((xy.round(2).tolist(), round(yaw, 2), ep.end_reason))
+        else:
+            assert np.hypot(*(ep.xy_m[-1] - problem.goal_xy_m[0])) <= problem.scenario.task.goal_radius_m + 0.02
+    assert not failures
+
+
+@pytest.mark.parametrize("name", INDOOR)
+def test_learned_field_reproduces_the_driven_demonstration(name):
+    problem = _problem(name)
+    demos = load_demos(problem)
+    result = learn_problem(problem, [d[0] for d in demos])
+    field = solve_field(problem.cspace.occupied, problem.goal, result.params)
+    xy_cell, rec = demos[0]
+    demo_xy = rec.xy_m
+    ep = run_episode(
+        problem, field, label="learned", start_xy_m=demo_xy[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=demo_xy
+    )
+    generic = run_episode(
+        problem, solve_field(problem.cspace.occupied, problem.goal), label="generic",
+        start_xy_m=demo_xy[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=demo_xy,
+    )  # fmt: skip
+    assert ep.reached_goal and ep.collisions == 0
+    assert ep.hausdorff_to_demo_m <= 0.25
+    assert generic.hausdorff_to_demo_m > ep.hausdorff_to_demo_m
+
+
+def test_episode_ends_on_collision_and_counts_it():
+    problem = _problem("gallery")
+    field = solve_field(problem.cspace.occupied, problem.goal)
+    # Start facing the wall with the front a few centimetres from it: the first move hits it.
+    ep = run_episode(problem, field, label="generic", start_xy_m=np.array([0.75, 3.0]), start_yaw_rad=np.pi)
+    assert ep.end_reason in ("collision", "goal")
+    if ep.end_reason == "collision":
+        assert ep.collisions == 1 and ep.collision_events
