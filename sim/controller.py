@@ -159,7 +159,30 @@ class PathTracker:
     def _safe(self, xy_m, yaw_rad, v, omega, clearance_fn, offsets):
         s = self.settings
         cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
+        # Backing off a little is how a driver gets a long chair out of a tight corner.
+        cands += [(-0.15, dw) for dw in (0.0, omega, -0.4, 0.4)]
         cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
+        now = float(
+            clearance_fn(
+                xy_m
+                + offsets @ np.array([[math.cos(yaw_rad), math.sin(yaw_rad)], [-math.sin(yaw_rad), math.cos(yaw_rad)]])
+            ).min()
+        )
+        need = min(s.footprint_margin_m, now)  # keep the margin, or (inside it already) get no closer
+        # Most ticks the tracking command itself is safe: check it alone first.
+        if self._rollout(xy_m, yaw_rad, cands[:1], clearance_fn, offsets)[0] >= need:
+            return float(cands[0, 0]), float(cands[0, 1])
+        ok = self._rollout(xy_m, yaw_rad, cands, clearance_fn, offsets) >= need
+        if not ok.any():
+            return 0.0, 0.0
+        cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
+        k = int(np.argmin(np.where(ok, cost, np.inf)))
+        return float(cands[k, 0]), float(cands[k, 1])
+
+    def _rollout(self, xy_m, yaw_rad, cands, clearance_fn, offsets) -> np.ndarray:
+        """Smallest footprint clearance (per candidate) over the horizon, with the chair's
+        acceleration limits applied from its present command."""
+        s = self.settings
         steps = 6
         dt = s.check_horizon_s / steps
         n = len(cands)
@@ -167,7 +190,6 @@ class PathTracker:
         y = np.full(n, xy_m[1], float)
         th = np.full(n, yaw_rad, float)
         worst = np.full(n, np.inf)
-        # Roll out with the chair's acceleration limits from its present command.
         cur_v = np.full(n, self.current[0])
         cur_w = np.full(n, self.current[1])
         av, aw = self.accel_limits
@@ -183,21 +205,7 @@ class PathTracker:
             py = y[:, None] + sn[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]
             d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(n, -1).min(axis=1)
             worst = np.minimum(worst, d)
-        now = float(
-            clearance_fn(
-                xy_m
-                + offsets @ np.array([[math.cos(yaw_rad), math.sin(yaw_rad)], [-math.sin(yaw_rad), math.cos(yaw_rad)]])
-            ).min()
-        )
-        # Safe: keeps the margin, or (already inside it) gets no closer than it is now.
-        ok = worst >= min(s.footprint_margin_m, now)
-        if ok[0]:
-            return float(cands[0, 0]), float(cands[0, 1])
-        if not ok.any():
-            return 0.0, 0.0
-        cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2
-        k = int(np.argmin(np.where(ok, cost, np.inf)))
-        return float(cands[k, 0]), float(cands[k, 1])
+        return worst
 
     def _track(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:
         s = self.settings
