@@ -465,10 +465,11 @@ def cmd_teleop(args) -> int:
             if interactive:
                 sys.stderr.write("\n")
             log.close()
-    from sim.demo_csv import read_demo_csv
-
-    rec = read_demo_csv(out)
-    print(f"recorded {len(rec.t_s)} ticks, {rec.t_s[-1]:.1f} s, to {out} (and {rrd})")
-    if result is not None:
+    if result is None:
+        print(f"recording interrupted: {out} holds every tick up to the interruption (and {rrd})")
+    else:
+        print(f"recorded {result.ticks} ticks, {result.time_s:.1f} s, to {out} (and {rrd})")
         print(f"  collisions {result.collisions}, reached goal {result.reached_goal}, ended by {result.end_reason}")
+        if result.ticks < 2:
+            print("  note: fewer than two poses; learning needs a longer demonstration")
     return 0

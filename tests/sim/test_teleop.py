@@ -1,0 +1,188 @@
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from planner.field import solve_field
+from sim.demo_csv import DemoCsvError, read_demo_csv
+from sim.episode import run_episode
+from sim.planning import learn_problem, load_demos, problem_for
+from sim.scenario import load_scenario
+from sim.teleop import KeyLatch, ScriptError, parse_script
+from sim.world import World
+from tests.conftest import ROOT, SCENARIOS
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def test_key_latch_steps_and_stops():
+    latch = KeyLatch()
+    for k in ("w", "up", "w", "a", "left", "d"):
+        latch.press(k)
+    assert latch.v_mps == pytest.approx(0.3) and latch.omega_radps == pytest.approx(0.15)
+    latch.press(" ")
+    assert latch.v_mps == 0 and latch.omega_radps == 0
+    latch.press("q")
+    assert latch.quit
+
+
+def test_script_errors_name_file_and_line(tmp_path):
+    p = tmp_path / "s.script"
+    p.write_text("0.0 set 0.5 0.0\n1.0 fly\n")
+    with pytest.raises(ScriptError, match=r"s\.script:2"):
+        parse_script(p)
+    p.write_text("1.0 set 0.5 0.0\n0.5 stop\n")
+    with pytest.raises(ScriptError, match="non-decreasing"):
+        parse_script(p)
+
+
+def test_terminal_teleop_through_a_pty(tmp_path):
+    out = tmp_path / "demo.csv"
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: hfnav teleop on the pty's terminal
+        os.chdir(ROOT)
+        os.execve(
+            sys.executable,
+            [
+                sys.executable,
+                "-m",
+                "tools.cli",
+                "teleop",
+                str(SCENARIOS / "gallery.toml"),
+                "--out",
+                str(out),
+                "--input",
+                "terminal",
+            ],
+            _env(),
+        )
+    try:
+        deadline = time.time() + 60
+        buf = b""
+        while b"keys:" not in buf and time.time() < deadline:  # wait until it reads keys
+            if select.select([fd], [], [], 0.5)[0]:
+                buf += os.read(fd, 4096)
+        for key in (b"w", b"w", b"w", b"w", b"w"):  # latched speed 0.5 m/s, straight on
+            os.write(fd, key)
+            time.sleep(0.05)
+        time.sleep(2.5)
+        os.write(fd, b" ")
+        time.sleep(1.0)
+        os.write(fd, b"q")
+        while time.time() < deadline:
+            try:
+                if select.select([fd], [], [], 0.5)[0] and not os.read(fd, 4096):
+                    break
+            except OSError:
+                break
+    finally:
+        _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    rec = read_demo_csv(out)
+    assert rec.header["input"] == "terminal"
+    v_cmd = rec.columns["v_cmd_mps"]
+    assert v_cmd.max() == pytest.approx(0.5, abs=1e-6)
+    # The gallery start faces -y: five presses of w drive straight down the left wall, then stop.
+    dx, dy = rec.xy_m[-1] - rec.xy_m[0]
+    assert abs(dx) < 0.05 and -2.0 < dy < -0.8
+    assert abs(rec.yaw_rad[-1] - rec.yaw_rad[0]) < 0.05
+    assert abs(rec.columns["v_mps"][-1]) < 0.02
+
+
+def test_killed_recording_loads_up_to_its_last_tick(tmp_path):
+    script = tmp_path / "long.script"
+    script.write_text("0.0 set 0.4 0.0\n200.0 quit\n")
+    out = tmp_path / "demo.csv"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", f"script:{script}"],
+        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.time() + 60
+    while time.time() < deadline and (not out.exists() or out.read_text().count("\n") < 60):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    rec = read_demo_csv(out)  # loads: every row was flushed as it was written
+    assert len(rec.t_s) >= 50
+    np.testing.assert_allclose(np.diff(rec.t_s), 1 / 30, atol=1e-5)
+
+
+def test_existing_recording_is_not_overwritten(tmp_path):
+    out = tmp_path / "demo.csv"
+    out.write_text("keep me")
+    script = tmp_path / "s.script"
+    script.write_text("0.0 set 0.0 0.0\n0.5 quit\n")
+    args = [
+        sys.executable,
+        "-m",
+        "tools.cli",
+        "teleop",
+        str(SCENARIOS / "gallery.toml"),
+        "--out",
+        str(out),
+        "--input",
+        f"script:{script}",
+    ]
+    proc = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2 and "--force" in proc.stderr
+    assert out.read_text() == "keep me"
+    assert (
+        subprocess.run(
+            [*args, "--force"], cwd=ROOT, env=_env(), capture_output=True, stdin=subprocess.DEVNULL
+        ).returncode
+        == 0
+    )
+    assert read_demo_csv(out).t_s[0] == 0.0
+
+
+def test_script_demo_feeds_learn_and_run(tmp_path):
+    """Script input -> recorded CSV -> learn -> the learned chair reproduces it within 0.25 m."""
+    script = tmp_path / "s.script"
+    # Wall-following as a user would script it (the shipped gallery demo's commands).
+    script.write_text((SCENARIOS / "demos" / "gallery_wall_follow.script").read_text())
+    csv = tmp_path / "demo.csv"
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(csv), "--input", f"script:{script}"],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert csv.with_suffix(".rrd").exists()
+    text = (SCENARIOS / "gallery.toml").read_text().replace('file = "demos/gallery_wall_follow.csv"', f'file = "{csv}"')
+    scen = tmp_path / "g.toml"
+    scen.write_text(text)
+    sc = load_scenario(scen)
+    with World(sc) as world:
+        problem = problem_for(sc, world)
+    demos = load_demos(problem)
+    result = learn_problem(problem, [d[0] for d in demos])
+    rec = demos[0][1]
+    ep = run_episode(
+        problem, solve_field(problem.cspace.occupied, problem.goal, result.params), label="learned",
+        start_xy_m=rec.xy_m[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=rec.xy_m,
+    )  # fmt: skip
+    assert ep.reached_goal and ep.collisions == 0
+    assert ep.hausdorff_to_demo_m <= 0.25
+    # And through the commands: run with that scenario exits 0 and reports the same bound.
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "run", str(scen), "--out", str(tmp_path / "runs")],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_demo_csv_validation(tmp_path):
+    p = tmp_path / "d.csv"
+    p.write_text("# a: b\nt_s,x_m,y_m,yaw_rad\n0,0,0,0\n")
+    with pytest.raises(DemoCsvError, match="at least two"):
+        read_demo_csv(p)
+    p.write_text("t_s,x_m,y_m,yaw_rad\n0,0,0,0\n1,0,x,0\n")
+    with pytest.raises(DemoCsvError, match="non-numeric"):
+        read_demo_csv(p)
