@@ -352,9 +352,9 @@ def _solve_sor(occupied, goal, w, settings: SorSettings, initial=None) -> tuple[
             update = np.where(mask, c * (mean - inner), 0.0)
             inner += update
             largest = max(largest, float(np.abs(update).max()))
-        if not largest <= 1.0:
-            # Over-relaxation diverges for strongly asymmetric weights; values live in [0, 1],
-            # so an update above 1 can only mean divergence.
+        if not largest <= 1e3:
+            # Over-relaxation can diverge for strongly asymmetric weights. The solution lies in
+            # [0, 1]; transient overshoot is bounded, so updates this large mean divergence.
             raise FloatingPointError(f"SOR diverged at sweep {sweep} with relaxation {c}; use a relaxation closer to 1")
         if largest < settings.residual:
             return inner.copy(), sweep, True

@@ -65,6 +65,11 @@ class LearnSettings:
         Weight of ``l2 / 2 * |t|^2`` added to the loss, a pull toward the generic field.
     lbfgs_memory : int
         Correction pairs kept by L-BFGS.
+    stall_window : int
+        If > 0, also stop (converged) when the best loss improved by less than
+        ``stall_rtol`` relative over the last ``stall_window`` evaluations: tube targets are
+        not all reachable, so their loss levels off above any fixed threshold.
+    stall_rtol : float
     """
 
     optimizer: str = "lbfgs"
@@ -75,6 +80,8 @@ class LearnSettings:
     learning_rate: float = 1.0
     l2: float = 0.0
     lbfgs_memory: int = 20
+    stall_window: int = 0
+    stall_rtol: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("lbfgs", "gd"):
@@ -216,6 +223,8 @@ class LearnResult:
         Per supervised cell, at the final parameters.
     supervised_cells : ndarray of int, shape (k,)
         Flat indices of those cells.
+    converged : bool
+        Stopped by the threshold or by the stall criterion (not by a budget).
     curve : dict of str -> ndarray
         ``evaluation``, ``error``, ``mean_angle_rad``, ``max_angle_rad``, ``seconds``.
     stop_reason : str
@@ -226,6 +235,7 @@ class LearnResult:
     seconds: float
     final_error: float
     reached_threshold: bool
+    converged: bool
     angle_error_rad: np.ndarray
     supervised_cells: np.ndarray
     curve: dict = field(default_factory=dict)
@@ -243,6 +253,7 @@ class _Recorder:
         self.start = time.perf_counter()
         self.rows: list[tuple[int, float, float, float, float]] = []
         self.best = (np.inf, None, None)
+        self.best_history: list[float] = []
         self.reason = "budget"
 
     def record(self, theta, loss, cos) -> None:
@@ -256,6 +267,15 @@ class _Recorder:
         if loss < self.settings.threshold:
             self.reason = "threshold"
             raise _Stop
+        w = self.settings.stall_window
+        if w > 0:
+            self.best_history.append(self.best[0])
+            if (
+                len(self.best_history) > w
+                and self.best_history[-w - 1] - self.best[0] < self.settings.stall_rtol * self.best[0]
+            ):
+                self.reason = "stalled"
+                raise _Stop
         if len(self.rows) >= self.settings.max_evaluations:
             self.reason = "evaluations"
             raise _Stop
@@ -347,6 +367,7 @@ def learn(
         seconds=time.perf_counter() - recorder.start,
         final_error=float(loss),
         reached_threshold=bool(loss < settings.threshold),
+        converged=recorder.reason in ("threshold", "stalled"),
         angle_error_rad=ang,
         supervised_cells=objective.sup_cells,
         curve=recorder.curve(),

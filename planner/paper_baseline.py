@@ -214,6 +214,7 @@ def learn_paper(
         seconds=time.perf_counter() - recorder.start,
         final_error=float(loss),
         reached_threshold=bool(loss < settings.threshold),
+        converged=recorder.reason in ("threshold", "stalled"),
         angle_error_rad=ang,
         supervised_cells=baseline.sup_cells,
         curve=recorder.curve(),

@@ -66,6 +66,13 @@ class EpisodeResult:
         return np.column_stack([self.trace["x_m"], self.trace["y_m"]])
 
     @property
+    def plan_deviation_m(self) -> float:
+        """Mean distance of the driven path from the path planned at the start (tracking error)."""
+        if not self.plans or len(self.trace.get("t_s", ())) < 2:
+            return 0.0
+        return mean_deviation(self.xy_m, self.plans[0][1], spacing=0.02)
+
+    @property
     def realtime_factor(self) -> float:
         return self.time_s / self.wall_seconds if self.wall_seconds > 0 else float("inf")
 

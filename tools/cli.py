@@ -7,6 +7,7 @@ stderr naming the file and the problem, no traceback).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 __all__ = ["main"]
@@ -82,6 +83,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
 
+    p = sub.add_parser("bench", help="measure speed and quality side by side; write JSON and Markdown tables")
+    p.add_argument("--quick", action="store_true", help="a smoke run of under two minutes")
+    p.add_argument("--out", required=True, metavar="FILE.json", help="results; FILE.md gets the README tables")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic maps and random starts")
+
+    p = sub.add_parser("sweep", help="run many episodes in parallel (processes or Ray) and aggregate them")
+    p.add_argument("scenarios", nargs="+", help="scenario TOML files")
+    p.add_argument("--starts", type=int, default=20, metavar="N", help="random starts per scenario")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K", help="parallel processes")
+    p.add_argument("--field", choices=("generic", "learned", "both"), default="generic", help="which field drives")
+    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster at ADDRESS ('local' starts one here)")
+    p.add_argument("--out", required=True, metavar="FILE.json", help="per-episode metrics and aggregates")
+
     p = sub.add_parser("scenarios", help="list the shipped scenarios, a line each")
     p.add_argument("dir", nargs="?", help="folder of scenario files (default: the shipped ones)")
     return parser
@@ -96,6 +111,8 @@ def _dispatch(args) -> int:
         "field": commands.cmd_field,
         "scenarios": commands.cmd_scenarios,
         "teleop": commands.cmd_teleop,
+        "bench": commands.cmd_bench,
+        "sweep": commands.cmd_sweep,
     }
     return handlers[args.command](args)
 

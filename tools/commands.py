@@ -188,6 +188,7 @@ def _learn_summary(result: LearnResult) -> dict:
         "seconds": round(result.seconds, 4),
         "final_error": result.final_error,
         "reached_threshold": result.reached_threshold,
+        "converged": result.converged,
         "mean_angle_rad": float(np.mean(result.angle_error_rad)),
         "max_angle_rad": float(np.max(result.angle_error_rad)),
         "supervised_cells": int(len(result.supervised_cells)),
@@ -473,3 +474,67 @@ def cmd_teleop(args) -> int:
         if result.ticks < 2:
             print("  note: fewer than two poses; learning needs a longer demonstration")
     return 0
+
+
+# -- bench and sweep ----------------------------------------------------------------------------
+def cmd_bench(args) -> int:
+    from tools.bench import markdown, run_bench
+
+    out = check_writable_file(args.out)
+    result = run_bench(args.quick, say=lambda msg: print(msg, flush=True))
+    result["seed"] = args.seed
+    write_json_atomic(out, result)
+    md = out.with_suffix(".md")
+    text = markdown(result)
+    tmp = md.with_name(f".{md.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, md)
+    print(text)
+    print(f"wrote {out} and {md}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from sim.scenario import load_scenario
+    from sim.sweep import aggregate, plan_tasks, run_sweep
+
+    out = check_writable_file(args.out)
+    if args.starts < 1 or args.workers < 1:
+        raise InputError("--starts and --workers must be at least 1")
+    paths = []
+    for p in args.scenarios:
+        load_scenario(p)  # validate every file before any work
+        paths.append(str(Path(p).resolve()))
+    if args.ray:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise InputError("--ray needs Ray: pip install 'hfnav[ray]'") from None
+    fields = ("generic", "learned") if args.field == "both" else (args.field,)
+    tasks = plan_tasks(paths, args.starts, args.seed, fields)
+    bar = Progress("episodes", len(tasks))
+    t0 = time.perf_counter()
+    try:
+        results = run_sweep(tasks, workers=args.workers, ray_address=args.ray, progress=lambda n: bar.update(n))
+    finally:
+        bar.done()
+    wall = time.perf_counter() - t0
+    agg = aggregate(results)
+    report = {
+        "scenarios": paths,
+        "starts": args.starts,
+        "seed": args.seed,
+        "backend": f"ray:{args.ray}" if args.ray else f"processes:{args.workers}",
+        "wall_seconds": round(wall, 3),
+        "episodes": results,
+        "aggregates": agg,
+    }
+    write_json_atomic(out, report)
+    print(f"{'scenario':<14} {'field':<8} {'episodes':>8} {'reach_rate':>10} {'collisions':>10} {'deviation_m':>11}")
+    for a in agg:
+        print(
+            f"{a['scenario']:<14} {a['field']:<8} {a['episodes']:>8} {a['reach_rate']:>10.3f} {a['collisions']:>10} {a['mean_deviation_from_plan_m']:>11.3f}"
+        )
+    print(f"{len(results)} episodes in {wall:.1f} s; wrote {out}")
+    ok = all(a["reach_rate"] == 1.0 and a["collisions"] == 0 for a in agg)
+    return 0 if ok else 1
