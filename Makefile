@@ -15,7 +15,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: install
-	$(BIN)/hfnav run scenarios/apartment.toml --out runs
+	$(BIN)/hfnav run scenarios/office.toml --out runs
+	@echo "next: open runs/office_fields.png, or review the run with: $(BIN)/rerun runs/office.rrd"
 
 test: install
 	$(BIN)/python -m pytest -q

@@ -169,15 +169,17 @@ class PathTracker:
             ).min()
         )
         need = min(s.footprint_margin_m, now)  # keep the margin, or (inside it already) get no closer
-        # Most ticks the tracking command itself is safe: check it alone first.
-        if self._rollout(xy_m, yaw_rad, cands[:1], clearance_fn, offsets)[0] >= need:
-            return float(cands[0, 0]), float(cands[0, 1])
-        ok = self._rollout(xy_m, yaw_rad, cands, clearance_fn, offsets) >= need
-        if not ok.any():
-            return 0.0, 0.0
+        # Try the candidates cheapest first, a few at a time: most ticks the tracking command
+        # itself is safe, and the first safe one in cost order is the answer.
         cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
-        k = int(np.argmin(np.where(ok, cost, np.inf)))
-        return float(cands[k, 0]), float(cands[k, 1])
+        order = np.argsort(cost, kind="stable")
+        for lo, hi in ((0, 1), (1, 7), (7, len(order))):
+            batch = order[lo:hi]
+            ok = self._rollout(xy_m, yaw_rad, cands[batch], clearance_fn, offsets) >= need
+            if ok.any():
+                k = batch[int(np.argmax(ok))]
+                return float(cands[k, 0]), float(cands[k, 1])
+        return 0.0, 0.0
 
     def _rollout(self, xy_m, yaw_rad, cands, clearance_fn, offsets) -> np.ndarray:
         """Smallest footprint clearance (per candidate) over the horizon, with the chair's
