@@ -143,14 +143,24 @@ def run_episode(
     start_yaw_rad: float,
     demo_xy_m: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
+    planner: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
-    """Drive the chair with ``hfield`` from a start pose; see the module docstring."""
+    """Drive the chair with ``hfield`` from a start pose; see the module docstring.
+
+    ``planner`` (world xy (2,) -> path (n, 2) in metres) replaces the field's path extraction,
+    so that other planners (the MaxEnt IRL baseline) are driven by the same chair and tracker.
+    """
     sc = problem.scenario
     params, ctl = sc.chair, sc.controller
     wall_start = time.perf_counter()
     start_xy_m = np.asarray(start_xy_m, float)
     problem.check_start(start_xy_m)
-    directions = descent_directions(hfield)
+    if planner is None:
+        directions = descent_directions(hfield)
+
+        def planner(xy):
+            return plan_path_xy_m(problem, hfield, xy, directions)
+
     footprint = _footprint_offsets(params.length_m, params.width_m)
     clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only)
     steps_per_tick = max(1, int(round(1.0 / (ctl.control_rate_hz * PHYSICS_DT_S))))
@@ -162,7 +172,7 @@ def run_episode(
         for _ in range(48):  # settle onto the wheels with the motors holding still
             chair.apply(PHYSICS_DT_S)
             world.step()
-        path = plan_path_xy_m(problem, hfield, start_xy_m, directions)
+        path = planner(start_xy_m)
         plans.append((0, path))
         tracker = PathTracker(
             path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m,
@@ -179,7 +189,7 @@ def run_episode(
             clearance = max(float(clearance_at(pts).min()), 0.0)
             if tracker.deviation_m(st.xy_m) > ctl.replan_deviation_m and not tracker.stopped:
                 try:
-                    path = plan_path_xy_m(problem, hfield, st.xy_m, directions)
+                    path = planner(st.xy_m)
                     tracker.set_path(path)
                     plans.append((tick, path))
                 except ValueError:

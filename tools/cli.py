@@ -43,6 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rrd", metavar="FILE.rrd", help="also log the learning session to this Rerun file")
     p.add_argument("--seed", type=int, default=0, help="seed (learning itself is deterministic)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    p.add_argument(
+        "--model",
+        choices=("cells", "features"),
+        default="cells",
+        help="per-cell parameters (default) or a transferable feature model",
+    )
     _add_learning_options(p)
 
     p = sub.add_parser("field", help="compute the harmonic field of a ROS map YAML or an epic PNG")

@@ -204,6 +204,8 @@ def cmd_learn(args) -> int:
         check_writable_file(args.rrd)
     scenario = load_scenario(args.scenario)
     problem = _problem(scenario)
+    if args.model == "features":
+        return _learn_features(args, scenario, problem, out)
     result, demos = learn_scenario(args, scenario, problem)
     if result is None:
         raise InputError(f"{scenario.path}: no [[demos]] to learn from")
@@ -233,6 +235,69 @@ def cmd_learn(args) -> int:
     return 0
 
 
+def _learn_features(args, scenario, problem, out) -> int:
+    from planner.demos import supervision_from_demos
+    from planner.transfer import fit_feature_model
+    from sim.planning import load_demos
+
+    demos = load_demos(problem, "train")
+    if not demos:
+        raise InputError(f"{scenario.path}: no [[demos]] to learn from")
+    sup = supervision_from_demos(
+        [d[0] for d in demos],
+        problem.cspace.occupied,
+        problem.goal,
+        _supervision(args, scenario),
+        allow_blocked=not scenario.grid_only,
+    )
+    fit = fit_feature_model([(problem.cspace.occupied, problem.goal, problem.cspace.resolution_m, sup)])
+    prof = Profile(
+        kind="features",
+        shape=problem.cspace.shape,
+        resolution_m=problem.cspace.resolution_m,
+        origin_xy_m=problem.cspace.origin_xy_m,
+        model=fit.model.to_arrays(),
+        provenance={
+            "scenario": str(scenario.path),
+            "scenario_name": scenario.name,
+            "demonstrations": [str(d.file) if d.file else "cells_rc" for d in scenario.train_demos],
+            "model": "linear on local features (planner/features.py)",
+            "features": fit.model.spec.names(),
+            "evaluations": fit.evaluations,
+            "seconds": fit.seconds,
+            "final_error": fit.final_error,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        },
+    )
+    save_profile(out, prof)
+    summary = {
+        "evaluations": fit.evaluations,
+        "seconds": round(fit.seconds, 4),
+        "final_error": fit.final_error,
+        "mean_angle_rad": fit.mean_angle_rad,
+    }
+    if args.json:
+        print(json.dumps({"scenario": scenario.name, "profile": str(out), "model": "features", **summary}))
+    else:
+        print(f"learned a feature model on {scenario.name}: {fit.evaluations} evaluations in {fit.seconds:.2f} s")
+        print(f"  error {fit.final_error:.3g}, mean angle error {fit.mean_angle_rad:.4f} rad; profile: {out}")
+    return 0
+
+
+def _profile_params(path, problem) -> tuple[np.ndarray, str]:
+    """Parameters for this problem's grid from a profile: per-cell (same shape) or a feature model."""
+    from planner.transfer import FeatureModel
+
+    prof = load_profile(path)
+    if prof.kind == "features":
+        try:
+            model = FeatureModel.from_arrays(prof.model)
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"{path}: bad feature model ({exc})") from None
+        return model.params(problem.cspace.occupied, problem.cspace.resolution_m), "transfer"
+    return prof.params_for(problem.cspace.shape, str(path)), "learned"
+
+
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args) -> int:
     from sim.episode import plan_path_xy_m, run_episode
@@ -248,16 +313,18 @@ def cmd_run(args) -> int:
     rng = np.random.default_rng(args.seed)
     generic = solve_field(problem.cspace.occupied, problem.goal)
     learned_result, demos, learned_params = None, [], None
+    learned_label = "learned"
     if args.profile:
-        learned_params = load_profile(args.profile).params_for(problem.cspace.shape, str(args.profile))
-        demos = load_demos(problem, "train")
+        learned_params, learned_label = _profile_params(args.profile, problem)
+        # Score against the scenario's demonstrations; a held-out one where there is no other.
+        demos = load_demos(problem, "train") or load_demos(problem, "heldout")
     elif not args.no_learn:
         learned_result, demos = learn_scenario(args, scenario, problem)
         if learned_result is not None:
             learned_params = learned_result.params
     fields = {"generic": generic}
     if learned_params is not None:
-        fields["learned"] = solve_field(problem.cspace.occupied, problem.goal, learned_params)
+        fields[learned_label] = solve_field(problem.cspace.occupied, problem.goal, learned_params)
 
     demos_xy_m = [problem.cspace.xy_cell_to_xy_m(d[0]) for d in demos]
     if demos:

@@ -1,0 +1,86 @@
+"""Local features of a C-space grid, for preferences that transfer to new places.
+
+Each free cell gets a vector of features that describe its surroundings the same way in
+any map: how far the nearest obstacle is in each of the four axis directions, how far the
+nearest obstacle is at all, and a bias. Distances are in metres and expanded in Gaussian
+radial basis functions, so that a linear model on them can express "about 0.3 m from the
+wall on my right" or "more than a metre from anything".
+
+The features are expressed in the grid's axes (x east, y north), like the field's weights.
+A preference therefore carries over to places where the layout runs the same way (a corridor
+along x keeps to its south side); the features are not rotation-invariant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = ["FeatureSpec", "axis_distances_m", "cell_features"]
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which features, and their radial-basis centres (metres)."""
+
+    centres_m: tuple[float, ...] = (0.0, 0.2, 0.45, 0.8, 1.3, 2.0)
+    width_m: float = 0.25
+    max_distance_m: float = 3.0
+
+    @property
+    def n_features(self) -> int:
+        return 1 + 5 * len(self.centres_m)
+
+    def names(self) -> list[str]:
+        out = ["bias"]
+        for what in ("west", "east", "south", "north", "nearest"):
+            out += [f"{what}@{c:g}m" for c in self.centres_m]
+        return out
+
+
+def axis_distances_m(occupied: np.ndarray, resolution_m: float, max_distance_m: float) -> np.ndarray:
+    """Distance (4, rows, cols) from each cell centre to the first obstacle cell's edge toward
+    west, east, south and north (the border counts as an obstacle), clipped at ``max_distance_m``."""
+    rows, cols = occupied.shape
+    out = np.empty((4, rows, cols))
+    j = np.arange(cols)
+    i = np.arange(rows)
+    # Index of the last obstacle at or before each cell, scanning in each direction.
+    west = np.where(occupied, j[None, :], -1)
+    west = np.maximum.accumulate(west, axis=1)
+    out[0] = j[None, :] - west - 0.5
+    east = np.where(occupied, j[None, :], cols)
+    east = np.minimum.accumulate(east[:, ::-1], axis=1)[:, ::-1]
+    out[1] = east - j[None, :] - 0.5
+    south = np.where(occupied, i[:, None], -1)
+    south = np.maximum.accumulate(south, axis=0)
+    out[2] = i[:, None] - south - 0.5
+    north = np.where(occupied, i[:, None], rows)
+    north = np.minimum.accumulate(north[::-1], axis=0)[::-1]
+    out[3] = north - i[:, None] - 0.5
+    return np.clip(out * resolution_m, 0.0, max_distance_m)
+
+
+def cell_features(occupied: np.ndarray, resolution_m: float, spec: FeatureSpec | None = None) -> np.ndarray:
+    """Feature array (F, rows, cols) of a C-space grid; zero at obstacle cells.
+
+    Parameters
+    ----------
+    occupied : ndarray of bool, shape (rows, cols)
+    resolution_m : float
+    spec : FeatureSpec, optional
+    """
+    spec = spec or FeatureSpec()
+    dist4 = axis_distances_m(occupied, resolution_m, spec.max_distance_m)
+    padded = np.pad(occupied, 1, constant_values=True)
+    nearest = (ndimage.distance_transform_edt(~padded)[1:-1, 1:-1] - 0.5) * resolution_m
+    nearest = np.clip(nearest, 0.0, spec.max_distance_m)
+    c = np.asarray(spec.centres_m)[:, None, None]
+    feats = [np.ones(occupied.shape)[None]]
+    for d in (*dist4, nearest):
+        feats.append(np.exp(-0.5 * ((d[None] - c) / spec.width_m) ** 2))
+    phi = np.concatenate(feats, axis=0)
+    phi[:, occupied] = 0.0
+    return phi

@@ -1,0 +1,231 @@
+"""Maximum-entropy inverse reinforcement learning (Ziebart et al., AAAI 2008), the baseline.
+
+On the same C-space grid and with the same local features as :mod:`planner.transfer`: states
+are free goal-connected cells, actions the 8-neighbour moves (diagonals only where both
+orthogonal cells are free, so no corner is cut), and entering a cell ``s`` costs its length in
+cells times ``log 8 + 0.5 + exp(theta . phi(s))`` (the floor keeps soft value iteration finite
+on a graph with cycles).
+Goals are absorbing with value 0.
+
+* Soft value iteration: ``V(s) = log sum_a exp(r(s, a) + V(s'))``.
+* Policy: ``pi(a | s) = exp(r(s, a) + V(s') - V(s))``.
+* Learning maximises the demonstrations' log-likelihood; its gradient is the demonstrated
+  minus the expected feature counts (the forward pass of expected state visitations), with an
+  L2 penalty. L-BFGS on the exact gradient.
+* Paths: greedy on ``r + V``, which strictly increases ``V`` and so always ends in a goal.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+
+from planner.features import FeatureSpec, cell_features
+from planner.field import goal_connected
+
+__all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "cells_from_polyline", "fit_maxent_irl"]
+
+_BASE_COST = np.log(8.0) + 0.5
+_MOVES = ((0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1))
+
+
+def cells_from_polyline(xy_cell: np.ndarray, usable: np.ndarray) -> list[tuple[int, int]]:
+    """An 8-connected chain of usable cells along a polyline in cell coordinates."""
+    from planner.demos import densify
+
+    pts, _ = densify(np.asarray(xy_cell, float), 0.1)
+    ij = np.floor(pts[:, ::-1] + 0.5).astype(int)
+    chain: list[tuple[int, int]] = []
+    for i, j in ij:
+        if not (0 <= i < usable.shape[0] and 0 <= j < usable.shape[1]) or not usable[i, j]:
+            continue
+        if chain and (i, j) == chain[-1]:
+            continue
+        if chain:
+            pi, pj = chain[-1]
+            while max(abs(i - pi), abs(j - pj)) > 1:  # fill a gap left by a skipped cell
+                pi += int(np.sign(i - pi))
+                pj += int(np.sign(j - pj))
+                if usable[pi, pj]:
+                    chain.append((pi, pj))
+        chain.append((int(i), int(j)))
+    return chain
+
+
+class MaxEntGrid:
+    """The MDP of one grid: transitions, features, and the soft-VI machinery."""
+
+    def __init__(self, occupied: np.ndarray, goal: np.ndarray, resolution_m: float, spec: FeatureSpec):
+        self.shape = occupied.shape
+        self.goal = goal
+        self.usable = goal_connected(occupied, goal)
+        rows, cols = self.shape
+        self.states = np.flatnonzero(self.usable)
+        self.index = np.full(rows * cols, -1)
+        self.index[self.states] = np.arange(len(self.states))
+        self.phi = cell_features(occupied, resolution_m, spec).reshape(spec.n_features, -1)[:, self.states]
+        self.is_goal = goal.ravel()[self.states]
+        r, c = np.divmod(self.states, cols)
+        nxt, length = [], []
+        for di, dj in _MOVES:
+            a, b = r + di, c + dj
+            ok = (a >= 0) & (a < rows) & (b >= 0) & (b < cols)
+            flat = np.where(ok, a * cols + b, 0)
+            ok &= self.usable.ravel()[flat]
+            if di and dj:  # no corner cutting
+                ok &= self.usable.ravel()[np.clip(r + di, 0, rows - 1) * cols + c]
+                ok &= self.usable.ravel()[r * cols + np.clip(c + dj, 0, cols - 1)]
+            nxt.append(np.where(ok, self.index[flat], -1))
+            length.append(np.hypot(di, dj) * resolution_m)
+        self.next = np.stack(nxt)  # (8, n), -1 where the move is not allowed
+        self.length_cells = np.array(length) / resolution_m
+
+    def costs(self, theta: np.ndarray) -> np.ndarray:
+        """Cost (8, n) of each move: its length in cells times ``BASE + exp(theta . phi(next))``.
+
+        The base cost above log 8 makes the soft Bellman operator a contraction on a graph with
+        cycles (eight moves a cell each weigh less than one in total), so the soft values converge.
+        """
+        c = _BASE_COST + np.exp(np.clip(theta @ self.phi, -30, 30))
+        return np.where(self.next >= 0, self.length_cells[:, None] * c[np.maximum(self.next, 0)], np.inf)
+
+    def cost_gradient_factor(self, cost: np.ndarray) -> np.ndarray:
+        """d cost / d (theta . phi(next)) for each move: the exponential part only."""
+        return np.where(self.next >= 0, cost - self.length_cells[:, None] * _BASE_COST, 0.0)
+
+    def soft_values(self, cost: np.ndarray, *, tol: float = 1e-8, max_iter: int | None = None) -> np.ndarray:
+        v = np.where(self.is_goal, 0.0, -1e6)
+        max_iter = max_iter or 20 * (self.shape[0] + self.shape[1])
+        for _ in range(max_iter):
+            q = -cost + v[np.maximum(self.next, 0)]
+            new = np.where(self.is_goal, 0.0, logsumexp(q, axis=0))
+            if np.max(np.abs(new - v)) < tol:
+                v = new
+                break
+            v = new
+        return v
+
+    def policy(self, cost: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q = -cost + v[np.maximum(self.next, 0)]
+        # Normalised per state, which equals exp(q - v) once soft value iteration has converged
+        # and keeps the visitation pass a proper distribution if it has not quite.
+        pi = np.exp(q - logsumexp(q, axis=0)[None, :]) * (self.next >= 0)
+        pi[:, self.is_goal] = 0.0
+        return pi
+
+    def visitation(self, pi: np.ndarray, start: int, horizon: int) -> np.ndarray:
+        d = np.zeros(len(self.states))
+        d[start] = 1.0
+        total = np.zeros_like(d)
+        nxt = np.maximum(self.next, 0)
+        for _ in range(horizon):
+            total += d
+            flow = pi * d[None, :]
+            flow[:, self.is_goal] = 0.0
+            d = np.zeros_like(d)
+            np.add.at(d, nxt.ravel(), flow.ravel())
+        return total
+
+    def greedy_path(self, cost: np.ndarray, v: np.ndarray, start: int) -> list[int]:
+        q = -cost + v[np.maximum(self.next, 0)]
+        path = [start]
+        s = start
+        for _ in range(len(self.states)):
+            if self.is_goal[s]:
+                break
+            a = int(np.argmax(q[:, s]))
+            s = int(self.next[a, s])
+            path.append(s)
+        return path
+
+
+@dataclass(frozen=True)
+class IrlModel:
+    theta: np.ndarray
+    spec: FeatureSpec
+
+
+@dataclass
+class IrlResult:
+    model: IrlModel
+    evaluations: int
+    seconds: float
+    neg_log_likelihood: float
+
+
+def fit_maxent_irl(
+    scenes: list[tuple[np.ndarray, np.ndarray, float, list[np.ndarray]]],
+    *,
+    spec: FeatureSpec | None = None,
+    l2: float = 1e-2,
+    max_evaluations: int = 60,
+) -> IrlResult:
+    """Fit ``theta`` on scenes of (occupied, goal, resolution_m, demos as cell-coordinate polylines)."""
+    spec = spec or FeatureSpec()
+    data = []
+    for occ, goal, res, demos in scenes:
+        grid = MaxEntGrid(occ, goal, res, spec)
+        for demo in demos:
+            chain = cells_from_polyline(demo, grid.usable)
+            idx = [int(grid.index[i * occ.shape[1] + j]) for i, j in chain]
+            moves = []
+            for a, b in zip(idx[:-1], idx[1:], strict=True):
+                k = np.flatnonzero(grid.next[:, a] == b)
+                if len(k):
+                    moves.append((int(k[0]), a))
+            if moves:
+                data.append((grid, idx[0], moves, 3 * len(idx)))
+    if not data:
+        raise ValueError("no usable demonstration for MaxEnt IRL")
+    start = time.perf_counter()
+    count = [0]
+
+    def fun(theta):
+        count[0] += 1
+        nll, grad = 0.5 * l2 * float(theta @ theta), l2 * theta.copy()
+        for grid, s0, moves, horizon in data:
+            cost = grid.costs(theta)
+            v = grid.soft_values(cost)
+            pi = grid.policy(cost, v)
+            a = np.array([m[0] for m in moves])
+            s = np.array([m[1] for m in moves])
+            nll -= float(np.sum(-cost[a, s])) - v[s0]
+            # d(-cost)/dtheta = -cost * phi(next): demonstrated minus expected.
+            nxt = grid.next[a, s]
+            dcost = grid.cost_gradient_factor(cost)
+            demo_grad = -(dcost[a, s][None, :] * grid.phi[:, nxt]).sum(axis=1)
+            mu = grid.visitation(pi, s0, horizon)
+            flow = pi * mu[None, :]
+            flow[:, grid.is_goal] = 0.0
+            w = flow * dcost
+            exp_grad = -(grid.phi[:, np.maximum(grid.next, 0)] * w[None]).sum(axis=(1, 2))
+            grad -= demo_grad - exp_grad
+        return nll, grad
+
+    res = minimize(
+        fun,
+        np.zeros(spec.n_features),
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxfun": max_evaluations, "maxiter": max_evaluations},
+    )
+    return IrlResult(IrlModel(res.x, spec), count[0], time.perf_counter() - start, float(res.fun))
+
+
+def irl_path_xy_cell(
+    model: IrlModel, occupied: np.ndarray, goal: np.ndarray, resolution_m: float, start_ij
+) -> np.ndarray:
+    """The greedy path (n, 2) in cell coordinates from ``start_ij`` under the learned cost."""
+    grid = MaxEntGrid(occupied, goal, resolution_m, model.spec)
+    s = int(grid.index[start_ij[0] * occupied.shape[1] + start_ij[1]])
+    if s < 0:
+        raise ValueError(f"start cell {tuple(start_ij)} is not connected to a goal")
+    cost = grid.costs(model.theta)
+    v = grid.soft_values(cost)
+    path = grid.greedy_path(cost, v, s)
+    rr, cc = np.divmod(grid.states[path], occupied.shape[1])
+    return np.column_stack([cc, rr]).astype(float)

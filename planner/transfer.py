@@ -1,0 +1,122 @@
+"""A preference model that transfers: per-cell parameters as a linear function of local features.
+
+``t(c) = W phi(c)`` with ``phi`` from :mod:`planner.features` and ``W`` of shape (3, F). Its
+weights are fitted on one or more scenes at once through the exact adjoint gradient of
+:class:`planner.learn.FieldObjective`, by the chain rule ``dL/dW = sum_c dL/dt(c) phi(c)^T``,
+with an L2 penalty on ``W``. Applied to a new scene, ``W phi`` gives that scene's parameters;
+the result is a harmonic field like any other, so every guarantee (no local minima, every
+goal-connected cell valid) holds there too.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from planner.demos import Supervision
+from planner.features import FeatureSpec, cell_features
+from planner.learn import FieldObjective, angle_errors
+
+__all__ = ["FeatureModel", "TransferResult", "fit_feature_model"]
+
+
+@dataclass(frozen=True)
+class FeatureModel:
+    """Weights (3, F) of the linear model and the feature spec they were learned with."""
+
+    weights: np.ndarray
+    spec: FeatureSpec = field(default_factory=FeatureSpec)
+
+    def params(self, occupied: np.ndarray, resolution_m: float) -> np.ndarray:
+        """Parameters (3, rows, cols) for a grid."""
+        phi = cell_features(occupied, resolution_m, self.spec)
+        return np.einsum("kf,fij->kij", self.weights, phi)
+
+    def to_arrays(self) -> dict:
+        return {
+            "weights": self.weights,
+            "centres_m": np.array(self.spec.centres_m),
+            "width_m": np.array(self.spec.width_m),
+            "max_distance_m": np.array(self.spec.max_distance_m),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict) -> FeatureModel:
+        spec = FeatureSpec(
+            tuple(float(c) for c in arrays["centres_m"]), float(arrays["width_m"]), float(arrays["max_distance_m"])
+        )
+        w = np.asarray(arrays["weights"], float)
+        if w.shape != (3, spec.n_features) or not np.isfinite(w).all():
+            raise ValueError(f"feature weights must be finite with shape (3, {spec.n_features})")
+        return cls(w, spec)
+
+
+@dataclass
+class TransferResult:
+    model: FeatureModel
+    evaluations: int
+    seconds: float
+    final_error: float
+    mean_angle_rad: float
+    curve: dict
+
+
+def fit_feature_model(
+    scenes: list[tuple[np.ndarray, np.ndarray, float, Supervision]],
+    *,
+    spec: FeatureSpec | None = None,
+    l2: float = 1e-3,
+    power: float = 3.0,
+    max_evaluations: int = 300,
+) -> TransferResult:
+    """Fit ``W`` on several scenes.
+
+    Parameters
+    ----------
+    scenes : list of (occupied, goal, resolution_m, supervision)
+        C-space grids (rows, cols) with their goals and target directions.
+    l2 : float
+        Weight of ``l2 / 2 * |W|^2``, relative to the mean loss per supervised cell.
+    """
+    spec = spec or FeatureSpec()
+    prepared = []
+    total_cells = 0
+    for occ, goal, res, sup in scenes:
+        obj = FieldObjective(occ, goal, sup, power=power)
+        phi = cell_features(occ, res, spec).reshape(spec.n_features, -1)[:, obj.cells]
+        prepared.append((obj, phi))
+        total_cells += len(obj.sup_cells)
+    rows = []
+    start = time.perf_counter()
+
+    def fun(w_flat):
+        w = w_flat.reshape(3, spec.n_features)
+        loss, grad = 0.5 * l2 * float(w_flat @ w_flat), l2 * w.copy()
+        angles = []
+        for obj, phi in prepared:
+            theta = (w @ phi).ravel()
+            f, g, cos = obj.evaluate(theta)
+            loss += f / total_cells
+            grad += g.reshape(3, -1) @ phi.T / total_cells
+            angles.append(angle_errors(cos))
+        ang = np.concatenate(angles)
+        rows.append((len(rows) + 1, loss, float(ang.mean()), float(ang.max()), time.perf_counter() - start))
+        return loss, grad.ravel()
+
+    res = minimize(
+        fun, np.zeros(3 * spec.n_features), jac=True, method="L-BFGS-B",
+        options={"maxfun": max_evaluations, "maxiter": max_evaluations, "ftol": 1e-10, "gtol": 1e-9},
+    )  # fmt: skip
+    arr = np.array(rows)
+    curve = {k: arr[:, n] for n, k in enumerate(("evaluation", "error", "mean_angle_rad", "max_angle_rad", "seconds"))}
+    return TransferResult(
+        FeatureModel(res.x.reshape(3, spec.n_features), spec),
+        evaluations=len(rows),
+        seconds=time.perf_counter() - start,
+        final_error=float(res.fun),
+        mean_angle_rad=float(arr[-1, 2]),
+        curve=curve,
+    )
