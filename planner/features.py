@@ -28,15 +28,18 @@ class FeatureSpec:
     centres_m: tuple[float, ...] = (0.0, 0.2, 0.45, 0.8, 1.3, 2.0)
     width_m: float = 0.25
     max_distance_m: float = 3.0
+    goal_centres_m: tuple[float, ...] = (0.5, 1.5, 3.0, 5.0)
 
     @property
     def n_features(self) -> int:
-        return 1 + 5 * len(self.centres_m)
+        return 1 + 5 * len(self.centres_m) + 2 * len(self.goal_centres_m)
 
     def names(self) -> list[str]:
         out = ["bias"]
         for what in ("west", "east", "south", "north", "nearest"):
             out += [f"{what}@{c:g}m" for c in self.centres_m]
+        for axis in ("goal_x", "goal_y"):
+            out += [f"{axis}@{c:g}m" for c in self.goal_centres_m]
         return out
 
 
@@ -63,7 +66,9 @@ def axis_distances_m(occupied: np.ndarray, resolution_m: float, max_distance_m: 
     return np.clip(out * resolution_m, 0.0, max_distance_m)
 
 
-def cell_features(occupied: np.ndarray, resolution_m: float, spec: FeatureSpec | None = None) -> np.ndarray:
+def cell_features(
+    occupied: np.ndarray, resolution_m: float, spec: FeatureSpec | None = None, goal: np.ndarray | None = None
+) -> np.ndarray:
     """Feature array (F, rows, cols) of a C-space grid; zero at obstacle cells.
 
     Parameters
@@ -71,6 +76,9 @@ def cell_features(occupied: np.ndarray, resolution_m: float, spec: FeatureSpec |
     occupied : ndarray of bool, shape (rows, cols)
     resolution_m : float
     spec : FeatureSpec, optional
+    goal : ndarray of bool, shape (rows, cols), optional
+        Goal cells: adds the straight-line direction to the nearest goal (its x and y
+        components), weighted by radial bases of the distance to it. Without goals these are 0.
     """
     spec = spec or FeatureSpec()
     dist4 = axis_distances_m(occupied, resolution_m, spec.max_distance_m)
@@ -81,6 +89,16 @@ def cell_features(occupied: np.ndarray, resolution_m: float, spec: FeatureSpec |
     feats = [np.ones(occupied.shape)[None]]
     for d in (*dist4, nearest):
         feats.append(np.exp(-0.5 * ((d[None] - c) / spec.width_m) ** 2))
+    g = np.asarray(spec.goal_centres_m)[:, None, None]
+    if goal is not None and np.any(goal):
+        dist, (gi, gj) = ndimage.distance_transform_edt(~goal, return_indices=True)
+        ii, jj = np.indices(goal.shape)
+        dx, dy = gj - jj, gi - ii
+        norm = np.maximum(np.hypot(dx, dy), 1e-9)
+        rbf = np.exp(-0.5 * ((dist[None] * resolution_m - g) / (0.5 * g)) ** 2)
+        feats += [rbf * (dx / norm)[None], rbf * (dy / norm)[None]]
+    else:
+        feats += [np.zeros((2 * len(spec.goal_centres_m), *occupied.shape))]
     phi = np.concatenate(feats, axis=0)
     phi[:, occupied] = 0.0
     return phi

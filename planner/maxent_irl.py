@@ -67,7 +67,7 @@ class MaxEntGrid:
         self.states = np.flatnonzero(self.usable)
         self.index = np.full(rows * cols, -1)
         self.index[self.states] = np.arange(len(self.states))
-        self.phi = cell_features(occupied, resolution_m, spec).reshape(spec.n_features, -1)[:, self.states]
+        self.phi = cell_features(occupied, resolution_m, spec, goal).reshape(spec.n_features, -1)[:, self.states]
         self.is_goal = goal.ravel()[self.states]
         r, c = np.divmod(self.states, cols)
         nxt, length = [], []

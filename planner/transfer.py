@@ -30,14 +30,15 @@ class FeatureModel:
     weights: np.ndarray
     spec: FeatureSpec = field(default_factory=FeatureSpec)
 
-    def params(self, occupied: np.ndarray, resolution_m: float) -> np.ndarray:
-        """Parameters (3, rows, cols) for a grid."""
-        phi = cell_features(occupied, resolution_m, self.spec)
+    def params(self, occupied: np.ndarray, resolution_m: float, goal: np.ndarray | None = None) -> np.ndarray:
+        """Parameters (3, rows, cols) for a grid with its goal cells."""
+        phi = cell_features(occupied, resolution_m, self.spec, goal)
         return np.einsum("kf,fij->kij", self.weights, phi)
 
     def to_arrays(self) -> dict:
         return {
             "weights": self.weights,
+            "goal_centres_m": np.array(self.spec.goal_centres_m),
             "centres_m": np.array(self.spec.centres_m),
             "width_m": np.array(self.spec.width_m),
             "max_distance_m": np.array(self.spec.max_distance_m),
@@ -46,7 +47,10 @@ class FeatureModel:
     @classmethod
     def from_arrays(cls, arrays: dict) -> FeatureModel:
         spec = FeatureSpec(
-            tuple(float(c) for c in arrays["centres_m"]), float(arrays["width_m"]), float(arrays["max_distance_m"])
+            tuple(float(c) for c in arrays["centres_m"]),
+            float(arrays["width_m"]),
+            float(arrays["max_distance_m"]),
+            tuple(float(c) for c in arrays["goal_centres_m"]),
         )
         w = np.asarray(arrays["weights"], float)
         if w.shape != (3, spec.n_features) or not np.isfinite(w).all():
@@ -86,7 +90,7 @@ def fit_feature_model(
     total_cells = 0
     for occ, goal, res, sup in scenes:
         obj = FieldObjective(occ, goal, sup, power=power)
-        phi = cell_features(occ, res, spec).reshape(spec.n_features, -1)[:, obj.cells]
+        phi = cell_features(occ, res, spec, goal).reshape(spec.n_features, -1)[:, obj.cells]
         prepared.append((obj, phi))
         total_cells += len(obj.sup_cells)
     rows = []

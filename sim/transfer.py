@@ -76,7 +76,9 @@ def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), 
             t0 = time.perf_counter()
             fit = fit_feature_model([(a.cspace.occupied, a.goal, a.cspace.resolution_m, sup)])
             learn_s = time.perf_counter() - t0
-            field = solve_field(b.cspace.occupied, b.goal, fit.model.params(b.cspace.occupied, b.cspace.resolution_m))
+            field = solve_field(
+                b.cspace.occupied, b.goal, fit.model.params(b.cspace.occupied, b.cspace.resolution_m, b.goal)
+            )
         elif method == "maxent_irl":
             t0 = time.perf_counter()
             irl = fit_maxent_irl([(a.cspace.occupied, a.goal, a.cspace.resolution_m, train)])

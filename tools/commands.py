@@ -294,7 +294,7 @@ def _profile_params(path, problem) -> tuple[np.ndarray, str]:
             model = FeatureModel.from_arrays(prof.model)
         except (KeyError, ValueError) as exc:
             raise InputError(f"{path}: bad feature model ({exc})") from None
-        return model.params(problem.cspace.occupied, problem.cspace.resolution_m), "transfer"
+        return model.params(problem.cspace.occupied, problem.cspace.resolution_m, problem.goal), "transfer"
     return prof.params_for(problem.cspace.shape, str(path)), "learned"
 
 

@@ -36,7 +36,7 @@ def test_feature_model_gradient_is_the_chain_rule_of_the_adjoint(rng):
     from planner.learn import FieldObjective
 
     obj = FieldObjective(occ, goal, sup)
-    phi = cell_features(occ, 0.1, spec).reshape(spec.n_features, -1)[:, obj.cells]
+    phi = cell_features(occ, 0.1, spec, goal).reshape(spec.n_features, -1)[:, obj.cells]
     w = rng.normal(0, 0.3, (3, spec.n_features))
 
     def f(wf):
@@ -58,7 +58,7 @@ def test_a_side_preference_transfers_to_a_longer_corridor_and_stays_valid():
     sup = supervision_from_demos([demo_a], occ_a, goal_a, SupervisionSettings(mode="tube"))
     fit = fit_feature_model([(occ_a, goal_a, 0.1, sup)])
     model = FeatureModel.from_arrays(fit.model.to_arrays())  # the profile round trip
-    fb = solve_field(occ_b, goal_b, model.params(occ_b, 0.1))
+    fb = solve_field(occ_b, goal_b, model.params(occ_b, 0.1, goal_b))
     assert validity(fb).valid_fraction == 1.0
     from planner.metrics import hausdorff
     from planner.policy import extract_path
@@ -74,7 +74,7 @@ def test_transferred_fields_are_valid_on_random_maps(rng):
     model = fit_feature_model([(occ_a, goal_a, 0.1, sup)], max_evaluations=60).model
     for _ in range(20):
         occ, goal, _ = random_problem(rng)
-        assert validity(solve_field(occ, goal, model.params(occ, 0.1))).valid_fraction == 1.0
+        assert validity(solve_field(occ, goal, model.params(occ, 0.1, goal))).valid_fraction == 1.0
 
 
 def test_maxent_irl_soft_values_policy_and_paths(rng):
