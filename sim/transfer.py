@@ -116,7 +116,9 @@ def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), 
 
 
 def bench_transfer(quick: bool, say=print) -> list[dict]:
+    """Every pair and method; ``quick`` drops the (slow) MaxEnt IRL baseline."""
+    methods = ("generic", "transfer") if quick else ("generic", "transfer", "maxent_irl")
     rows = []
     for pair in load_pairs():
-        rows += evaluate_pair(pair, say=say)
+        rows += evaluate_pair(pair, methods=methods, say=say)
     return rows

@@ -278,7 +278,7 @@ def bench_sim(quick: bool, say) -> dict:
         f"  rays/s {out['rays_per_second']:.0f}, real-time factor {out['realtime_factor']:.1f} with logging, controller {out['controller_ms_per_tick_median']:.3f} ms/tick"
     )
 
-    starts = 5 if quick else 20
+    starts = 3 if quick else 20
     reach = []
     for name in INDOOR:
         sc = load_scenario(SCENARIOS / f"{name}.toml")
