@@ -77,6 +77,8 @@ def weights(params: np.ndarray) -> np.ndarray:
     ndarray, shape (4, rows, cols)
         ``(g0*g1, g0*(1-g1), (1-g0)*g2, (1-g0)*(1-g2))`` for x-1, x+1, y-1, y+1. They sum to 1.
     """
+    if not params.any():  # the generic field: every weight is exactly 1/4
+        return np.full((4, *params.shape[1:]), 0.25)
     g0, g1, g2 = expit(params)
     # 1 - sigmoid(t) == sigmoid(-t) exactly, and keeps precision for large t.
     h0, h1, h2 = expit(-params)
@@ -192,11 +194,17 @@ def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> Linea
     col = padded_index[nbr]
     inner = col >= 0
     b = (wn * padded_value[nbr]).sum(axis=0)
-    row = np.broadcast_to(np.arange(n), (4, n))
-    data = np.concatenate([np.ones(n), -wn[inner]])
-    rr = np.concatenate([np.arange(n), row[inner]])
-    cc = np.concatenate([np.arange(n), col[inner]])
-    A = sp.csc_matrix((data, (rr, cc)), shape=(n, n))
+    # CSR row by row (the diagonal, then the inner neighbours), built directly: a COO
+    # conversion would sort millions of entries for nothing.
+    cols = np.empty((n, 5), np.int32)
+    vals = np.empty((n, 5))
+    keep = np.empty((n, 5), bool)
+    cols[:, 0], vals[:, 0], keep[:, 0] = np.arange(n), 1.0, True
+    cols[:, 1:], vals[:, 1:], keep[:, 1:] = col.T, -wn.T, inner.T
+    indptr = np.zeros(n + 1, np.int32)
+    np.cumsum(keep.sum(axis=1), out=indptr[1:])
+    keep = keep.ravel()
+    A = sp.csr_matrix((vals.ravel()[keep], cols.ravel()[keep], indptr), shape=(n, n)).tocsc()
     return LinearSystem(cells, index, A, b, nbr)
 
 
