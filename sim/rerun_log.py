@@ -233,7 +233,7 @@ class RunLog:
             labels = [f"{e:.3f} rad" for e in err]
             self.rec.log(
                 f"world/learning/{name}/angle_error_rad",
-                rr.Points2D(xy, colors=colours, radii=0.3 * grid.resolution_m, labels=labels, show_labels=False),
+                rr.Points2D(xy, colors=colours, radii=0.15 * grid.resolution_m, labels=labels, show_labels=False),
                 static=True,
             )
 
@@ -278,14 +278,22 @@ class RunLog:
         view3d = rrb.Spatial3DView(
             name="3D world",
             origin="world",
-            contents=["world/scene/**", "world/chair/**", "world/trajectory/**"],
+            contents=["world/scene/**", "world/chair/**"],
             **({"eye_controls": eye} if eye is not None else {}),
         )
+        speed = ("v_cmd_mps", "v_mps", "omega_cmd_radps", "omega_radps")
+        wheels = ("wheel_cmd_left_radps", "wheel_left_radps", "wheel_cmd_right_radps", "wheel_right_radps")
         series = [
             rrb.TimeSeriesView(
-                name=f"speed: {lab}", origin=f"control/{lab}", contents=[f"control/{lab}/v_*", f"control/{lab}/omega_*"]
+                name=f"speed: {lab}", origin=f"control/{lab}", contents=[f"control/{lab}/{k}" for k in speed]
             )
             for lab in labels
+        ]
+        series += [
+            rrb.TimeSeriesView(
+                name=f"wheels: {lab}", origin=f"control/{lab}", contents=[f"control/{lab}/{k}" for k in wheels]
+            )
+            for lab in labels[:1]
         ]
         series += [
             rrb.TimeSeriesView(
