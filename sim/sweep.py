@@ -8,9 +8,8 @@ identical numbers, in the same order.
 from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
@@ -146,7 +145,3 @@ def aggregate(results: list[dict]) -> list[dict]:
             }
         )
     return out
-
-
-def task_dicts(tasks: list[SweepTask]) -> list[dict]:
-    return [asdict(t) | {"scenario": Path(t.scenario).name} for t in tasks]

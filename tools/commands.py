@@ -103,8 +103,9 @@ def cmd_scenarios(args) -> int:
         try:
             sc = load_scenario(f)
             kind = "grid" if sc.grid_only else "scene"
-            demos = f"{len(sc.train_demos)} demo" + ("s" if len(sc.train_demos) != 1 else "")
-            print(f"{f.stem:<{width}}  {kind:<5}  {demos:<8}  {sc.description}")
+            n, h = len(sc.train_demos), len(sc.heldout_demos)
+            demos = f"{n} demo" + ("s" if n != 1 else "") + (f" + {h} held out" if h else "")
+            print(f"{f.stem:<{width}}  {kind:<5}  {demos:<20}  {sc.description}")
         except ScenarioError as exc:
             print(f"{f.stem:<{width}}  INVALID  {exc}")
     return 0
@@ -129,7 +130,7 @@ def _settings(args, scenario, method: str) -> LearnSettings:
     return LearnSettings(**s)
 
 
-def _problem(scenario, progress_label="measuring"):
+def _problem(scenario):
     from sim.planning import problem_for
     from sim.world import World
 
