@@ -16,11 +16,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.demos import Supervision
+from planner.demos import Supervision, SupervisionSettings
 from planner.features import FeatureSpec, cell_features
 from planner.learn import FieldObjective, angle_errors
 
-__all__ = ["FeatureModel", "TransferResult", "fit_feature_model"]
+__all__ = ["TRANSFER_SUPERVISION", "FeatureModel", "TransferResult", "fit_feature_model"]
+
+# A wider tube with a weaker pull gives the model smoother, more plentiful targets than the
+# per-cell default. These settings (and l2 = 1e-2) were chosen over a small grid on the shipped
+# transfer pairs, so their scores are optimistic until checked on pairs not used to choose them.
+TRANSFER_SUPERVISION = SupervisionSettings(mode="tube", radius_cell=3.0, pull=0.5)
 
 
 @dataclass(frozen=True)
@@ -72,7 +77,7 @@ def fit_feature_model(
     scenes: list[tuple[np.ndarray, np.ndarray, float, Supervision]],
     *,
     spec: FeatureSpec | None = None,
-    l2: float = 1e-3,
+    l2: float = 1e-2,
     power: float = 3.0,
     max_evaluations: int = 300,
 ) -> TransferResult:

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.demos import SupervisionSettings, supervision_from_demos
+from planner.demos import supervision_from_demos
 from planner.field import solve_field
 from planner.maxent_irl import fit_maxent_irl, irl_path_xy_cell
 from planner.policy import validity
-from planner.transfer import fit_feature_model
+from planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
 
 __all__ = ["Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
 
@@ -72,7 +72,7 @@ def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), 
         if method == "generic":
             field = solve_field(b.cspace.occupied, b.goal)
         elif method == "transfer":
-            sup = supervision_from_demos(train, a.cspace.occupied, a.goal, SupervisionSettings(), allow_blocked=True)
+            sup = supervision_from_demos(train, a.cspace.occupied, a.goal, TRANSFER_SUPERVISION, allow_blocked=True)
             t0 = time.perf_counter()
             fit = fit_feature_model([(a.cspace.occupied, a.goal, a.cspace.resolution_m, sup)])
             learn_s = time.perf_counter() - t0

@@ -238,18 +238,15 @@ def cmd_learn(args) -> int:
 
 def _learn_features(args, scenario, problem, out) -> int:
     from planner.demos import supervision_from_demos
-    from planner.transfer import fit_feature_model
+    from planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
     from sim.planning import load_demos
 
     demos = load_demos(problem, "train")
     if not demos:
         raise InputError(f"{scenario.path}: no [[demos]] to learn from")
+    settings = TRANSFER_SUPERVISION if args.supervision is None else _supervision(args, scenario)
     sup = supervision_from_demos(
-        [d[0] for d in demos],
-        problem.cspace.occupied,
-        problem.goal,
-        _supervision(args, scenario),
-        allow_blocked=not scenario.grid_only,
+        [d[0] for d in demos], problem.cspace.occupied, problem.goal, settings, allow_blocked=not scenario.grid_only
     )
     fit = fit_feature_model([(problem.cspace.occupied, problem.goal, problem.cspace.resolution_m, sup)])
     prof = Profile(

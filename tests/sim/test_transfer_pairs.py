@@ -11,7 +11,7 @@ def test_the_shipped_pairs_cover_three_preferences():
         assert p.train.exists() and p.test.exists() and p.train != p.test
 
 
-@pytest.mark.parametrize("name", ["keep_right", "wall_following"])
+@pytest.mark.parametrize("name", ["keep_right", "wide_berth", "wall_following"])
 def test_transferred_preference_halves_the_distance_to_the_heldout_demo(name):
     rows = {r["method"]: r for r in evaluate_pair(PAIRS[name], methods=("generic", "transfer"))}
     t, g = rows["transfer"], rows["generic"]
