@@ -192,10 +192,10 @@ def supervision_from_demos(
         centres, flat, nearest = centres[inside], flat[inside], nearest[inside]
         direction = tangents[nearest] + settings.pull * (points[nearest] - centres)
         # Path cells keep their mean tangent; the pull vanishes on the path anyway.
-        pos = np.searchsorted(path_cells, flat)
-        pos = np.minimum(pos, max(len(path_cells) - 1, 0))
-        is_path = (len(path_cells) > 0) & (path_cells[pos] == flat) if len(path_cells) else np.zeros(len(flat), bool)
-        direction[is_path] = mean_tangent[pos[is_path]]
+        if len(path_cells):
+            pos = np.minimum(np.searchsorted(path_cells, flat), len(path_cells) - 1)
+            is_path = path_cells[pos] == flat
+            direction[is_path] = mean_tangent[pos[is_path]]
         cells = flat
     norm = np.hypot(direction[:, 0], direction[:, 1])
     ok = norm > 1e-9

@@ -10,7 +10,7 @@ Pure logic (no PyBullet): poses in, ``(v, omega)`` out.
   a rectangle whose corners swing out when it turns in a doorway. Each tick, a small set of
   commands around the tracking command is rolled out over ``check_horizon_s`` and the one
   closest to it whose footprint keeps ``footprint_margin_m`` from every obstacle is taken (the
-  obstacle-footprint critic of DWB-style controllers).
+  obstacle-footprint critic of DWB-style controllers). ``footprint_check = false`` turns it off.
 * Stopping: inside ``goal_radius_m`` the controller latches a stop and never restarts. Regulated
   Pure Pursuit oscillates at the goal because the look-ahead point collapses onto a goal the
   robot has overshot and it turns back; here the look-ahead never extends past the goal, the
@@ -42,6 +42,7 @@ class ControllerSettings:
     approach_decel_mps2: float = 0.5
     replan_deviation_m: float = 0.25
     stuck_time_s: float = 10.0
+    footprint_check: bool = True
     check_horizon_s: float = 1.2
     footprint_margin_m: float = 0.04
 

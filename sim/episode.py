@@ -195,7 +195,12 @@ def run_episode(
                 except ValueError:
                     pass  # off the reachable set for a moment: keep the old path
             v_cmd, w_cmd = tracker.command(
-                st.xy_m, st.yaw_rad, clearance, clearance_at, footprint, current=tuple(chair.command)
+                st.xy_m,
+                st.yaw_rad,
+                clearance,
+                clearance_at if ctl.footprint_check else None,
+                footprint,
+                current=tuple(chair.command),
             )
             row = (
                 t_s, st.xy_m[0], st.xy_m[1], st.yaw_rad, st.odom_xy_m[0], st.odom_xy_m[1], st.odom_yaw_rad,

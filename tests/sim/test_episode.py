@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -55,8 +57,23 @@ def test_learned_field_reproduces_the_driven_demonstration(name):
 def test_episode_ends_on_collision_and_counts_it():
     problem = _problem("gallery")
     field = solve_field(problem.cspace.occupied, problem.goal)
-    # Start facing the wall with the front a few centimetres from it: the first move hits it.
-    ep = run_episode(problem, field, label="generic", start_xy_m=np.array([0.75, 3.0]), start_yaw_rad=np.pi)
-    assert ep.end_reason in ("collision", "goal")
-    if ep.end_reason == "collision":
-        assert ep.collisions == 1 and ep.collision_events
+    start = np.array([2.0, 3.0])
+
+    def into_the_pillar(xy):  # a planner that leads straight through the pillar at (5.0, 3.2)
+        return np.array([xy, [5.0, 3.2], [8.0, 3.2]])
+
+    unchecked = replace(problem.scenario, controller=replace(problem.scenario.controller, footprint_check=False))
+    ep = run_episode(
+        replace(problem, scenario=unchecked),
+        field,
+        label="g",
+        start_xy_m=start,
+        start_yaw_rad=0.0,
+        planner=into_the_pillar,
+    )
+    assert ep.end_reason == "collision" and ep.collisions == 1
+    t_s, body = ep.collision_events[0]
+    assert 2.0 < t_s < 10.0 and np.hypot(*(ep.xy_m[-1] - [5.0, 3.2])) < 1.0
+    # With the footprint check the same planner stops the chair short of the pillar instead.
+    safe = run_episode(problem, field, label="g", start_xy_m=start, start_yaw_rad=0.0, planner=into_the_pillar)
+    assert safe.collisions == 0 and not safe.reached_goal

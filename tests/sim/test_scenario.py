@@ -75,8 +75,6 @@ def test_toml_syntax_error_gives_the_line(tmp_path):
 def test_missing_file_and_missing_map(tmp_path):
     with pytest.raises(ScenarioError, match="not found"):
         load_scenario(tmp_path / "nope.toml")
-    path = write(tmp_path, MINIMAL + '\n[scene]\nmap = "missing.yaml"\n'.replace("[scene]\n", ""))
     text = MINIMAL.replace("[[scene.walls]]", '[scene]\nmap = "missing.yaml"\n[[scene.walls]]')
     with pytest.raises(ScenarioError, match="missing.yaml"):
         load_scenario(write(tmp_path, text))
-    assert path.exists()
