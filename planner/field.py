@@ -185,37 +185,56 @@ def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> Linea
     shape = unknown.shape
     cells = np.flatnonzero(unknown)
     n = cells.size
-    index = np.full(shape, -1, dtype=np.int64)
-    index.flat[cells] = np.arange(n)
+    padded = np.full((shape[0] + 2, shape[1] + 2), -1, np.int64)
+    padded[1:-1, 1:-1][unknown] = np.arange(n)
+    index = padded[1:-1, 1:-1].copy()
+    padded = padded.ravel()
     nbr = _padded_neighbour_index(shape, cells)
-    padded_index = np.pad(index, 1, constant_values=-1).ravel()
     padded_value = np.pad(np.where(unknown, 0.0, dirichlet), 1).ravel()
     wn = w.reshape(4, -1)[:, cells]
-    col = padded_index[nbr]
-    inner = col >= 0
-    b = (wn * padded_value[nbr]).sum(axis=0)
-    # CSR row by row (the diagonal, then the inner neighbours), built directly: a COO
-    # conversion would sort millions of entries for nothing.
-    cols = np.empty((n, 5), np.int32)
+    col = padded[nbr]
+    b = np.zeros(n)
+    for k in range(4):
+        b += wn[k] * padded_value[nbr[k]]
+    # CSC column by column, built directly (a COO or CSR conversion would sort millions of
+    # entries). Column j holds A[i, j] = -w_{i -> j} for each unknown neighbour i of j, where
+    # i -> j is the direction opposite to j -> i; rows in increasing order: the neighbour
+    # above (y-1), left (x-1), the diagonal, right (x+1), below (y+1).
+    order = (2, 0, None, 1, 3)
+    rows_idx = np.empty((n, 5), np.int32)
     vals = np.empty((n, 5))
     keep = np.empty((n, 5), bool)
-    cols[:, 0], vals[:, 0], keep[:, 0] = np.arange(n), 1.0, True
-    cols[:, 1:], vals[:, 1:], keep[:, 1:] = col.T, -wn.T, inner.T
+    for slot, k in enumerate(order):
+        if k is None:
+            rows_idx[:, slot], vals[:, slot], keep[:, slot] = np.arange(n), 1.0, True
+            continue
+        inner = col[k] >= 0
+        i = np.where(inner, col[k], 0)
+        rows_idx[:, slot], keep[:, slot] = i, inner
+        vals[:, slot] = np.where(inner, -wn[k ^ 1][i], 0.0)
     indptr = np.zeros(n + 1, np.int32)
     np.cumsum(keep.sum(axis=1), out=indptr[1:])
     keep = keep.ravel()
-    A = sp.csr_matrix((vals.ravel()[keep], cols.ravel()[keep], indptr), shape=(n, n)).tocsc()
+    A = sp.csc_matrix((vals.ravel()[keep], rows_idx.ravel()[keep], indptr), shape=(n, n))
+    A.has_sorted_indices = True
     return LinearSystem(cells, index, A, b, nbr)
 
 
 def factorize(A: sp.csc_matrix):
-    """LU of an M-matrix that keeps its structure: symmetric ordering and no pivoting."""
+    """LU of an M-matrix that keeps its structure: symmetric ordering and no pivoting.
+
+    Supernodes of a five-point stencil are tiny, so SuperLU's default panels (10 columns,
+    relaxed supernodes of 5) only add padding work: panels of 2 and no relaxation factor
+    30-40% faster from 10^4 to 10^6 unknowns, with the same fill (``hfnav bench``).
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
         return splu(
             A,
             permc_spec="MMD_AT_PLUS_A",
             diag_pivot_thresh=0.0,
+            relax=1,
+            panel_size=2,
             options={"SymmetricMode": True},
         )
 

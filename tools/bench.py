@@ -4,7 +4,8 @@ Sections (JSON keys): ``machine``, ``learner`` (the paper's four experiments, bo
 ``learner_scale`` (indoor grids of about 50^2 to 200^2 cells), ``solver`` (synthetic and epic
 maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller
 time per tick, random-start reach rates) and ``transfer`` (when the transfer pairs exist).
-Timings are medians of repeats where a run is short; ratios compare methods from this run.
+Timings are medians: of 5 runs on maps up to 20,000 cells, of 3 for direct solves under 15 s,
+one run otherwise (SOR runs to its budget); ratios compare methods from this run.
 """
 
 from __future__ import annotations
@@ -53,9 +54,11 @@ def machine() -> dict:
     }
 
 
-def _median_time(fn, repeats: int) -> tuple[float, object]:
+def _median_time(fn, repeats: int, *, repeat_below_s: float = 0.0) -> tuple[float, object]:
+    """Median wall time of ``repeats`` calls; a single call shorter than ``repeat_below_s``
+    is repeated to three, so that one cold start or one busy moment does not make the figure."""
     times, out = [], None
-    for _ in range(repeats):
+    while len(times) < repeats or (len(times) < 3 and max(times) < repeat_below_s):
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
@@ -190,7 +193,9 @@ def bench_solver(quick: bool, say) -> list[dict]:
             repeats = 5 if cells <= 20_000 and method != "sor" else 1
             settings = SorSettings(relaxation=1.9, residual=1e-12, max_sweeps=100_000, max_seconds=sor_budget)
             seconds, f = _median_time(
-                lambda m=method, o=occ, g=goal, st=settings: solve_field(o, g, method=m, sor=st), repeats
+                lambda m=method, o=occ, g=goal, st=settings: solve_field(o, g, method=m, sor=st),
+                repeats,
+                repeat_below_s=0.0 if method == "sor" else 15.0,
             )
             report = validity(f)
             rows.append(

@@ -1,7 +1,16 @@
 import numpy as np
 import pytest
 
-from planner.field import SorSettings, goal_connected, solve_field, weight_derivatives, weights
+from planner.field import (
+    NEIGHBOUR_OFFSETS_IJ,
+    SorSettings,
+    assemble,
+    factorize,
+    goal_connected,
+    solve_field,
+    weight_derivatives,
+    weights,
+)
 from tests.conftest import random_problem
 
 
@@ -47,6 +56,51 @@ def test_u_form_agrees_with_phi_form_where_representable(rng):
         fp = solve_field(occ, goal, params, method="direct-phi")
         reach = fu.reachable
         np.testing.assert_allclose(fu.u[reach], 1 - fp.phi[reach], atol=1e-12)
+
+
+def test_assemble_matches_the_definition(rng):
+    for _ in range(10):
+        occ, goal, params = random_problem(rng, rows=int(rng.integers(3, 12)), cols=int(rng.integers(3, 12)))
+        unknown = ~occ & ~goal
+        dirichlet = rng.uniform(0.0, 1.0, occ.shape)
+        w = weights(params)
+        system = assemble(unknown, dirichlet, w)
+        cells = [tuple(ij) for ij in np.argwhere(unknown)]
+        where = {ij: k for k, ij in enumerate(cells)}
+        A = np.eye(len(cells))
+        b = np.zeros(len(cells))
+        for p, (i, j) in enumerate(cells):
+            for k, (di, dj) in enumerate(NEIGHBOUR_OFFSETS_IJ):
+                q = (i + di, j + dj)
+                if q in where:
+                    A[p, where[q]] -= w[k, i, j]
+                elif 0 <= q[0] < occ.shape[0] and 0 <= q[1] < occ.shape[1]:
+                    b[p] += w[k, i, j] * dirichlet[q]
+        np.testing.assert_array_equal(system.A.toarray(), A)
+        np.testing.assert_allclose(system.b, b, rtol=1e-14, atol=1e-300)
+        reference = system.A.copy()
+        reference.has_sorted_indices = False
+        reference.sort_indices()
+        np.testing.assert_array_equal(reference.indices, system.A.indices)
+        assert system.index[unknown].tolist() == list(range(len(cells)))
+
+
+def test_factorisation_keeps_the_m_matrix_signs(rng):
+    # No cancellation in the triangular solves needs L and U with non-positive off-diagonals,
+    # positive pivots and one symmetric permutation (no row interchanges).
+    for _ in range(20):
+        occ, goal, params = random_problem(rng, rows=int(rng.integers(10, 60)), cols=int(rng.integers(10, 60)))
+        unknown = goal_connected(occ, goal) & ~goal
+        if unknown.sum() < 2:
+            continue
+        dirichlet = goal.astype(float)
+        lu = factorize(assemble(unknown, dirichlet, weights(params)).A)
+        np.testing.assert_array_equal(lu.perm_r, lu.perm_c)
+        L, U = lu.L.tocoo(), lu.U.tocoo()
+        assert (L.data[L.row != L.col] <= 0).all()
+        assert (U.data[U.row != U.col] <= 0).all()
+        assert (U.diagonal() > 0).all()
+        np.testing.assert_allclose(L.diagonal(), 1.0)
 
 
 def test_maximum_principle(rng):
