@@ -1,27 +1,39 @@
 # hfnav: `make demo`, `make test`. Each target installs what it needs first.
+#   make demo       the runtime only (no test tools, no Ray), then one scenario
+#   make test       the whole suite (installs the dev extra: pytest, ruff, hypothesis, Ray)
+#   make test-fast  the suite without the simulation-heavy tests marked slow
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+RUN_STAMP := $(VENV)/.installed-run
+DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: install demo test lint bench clean
+.PHONY: install install-dev demo test test-fast lint bench clean
 
-install: $(STAMP)
+install: $(RUN_STAMP)
+install-dev: $(DEV_STAMP)
 
-$(STAMP): pyproject.toml
+$(RUN_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(DEV_STAMP): $(RUN_STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	touch $@
 
 demo: install
 	$(BIN)/hfnav run scenarios/office.toml --out runs
 	@echo "next: open runs/office_fields.png, or review the run with: $(BIN)/rerun runs/office.rrd"
 
-test: install
+test: install-dev
 	$(BIN)/python -m pytest -q
 
-lint: install
+test-fast: install-dev
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: install-dev
 	$(BIN)/ruff check planner sim tools tests
 	$(BIN)/ruff format --check planner sim tools tests
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.policy import segment_cells
+from hfnav.planner.policy import segment_cells
 
 __all__ = ["DemoError", "Supervision", "SupervisionSettings", "densify", "supervision_from_demos"]
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.demos import Supervision
-from planner.field import assemble, check_problem, factorize, goal_connected, weight_derivatives, weights
+from hfnav.planner.demos import Supervision
+from hfnav.planner.field import assemble, check_problem, factorize, goal_connected, weight_derivatives, weights
 
 __all__ = [
     "FieldObjective",

@@ -24,8 +24,8 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
-from planner.features import FeatureSpec, cell_features
-from planner.field import goal_connected
+from hfnav.planner.features import FeatureSpec, cell_features
+from hfnav.planner.field import goal_connected
 
 __all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "cells_from_polyline", "fit_maxent_irl"]
 
@@ -35,7 +35,7 @@ _MOVES = ((0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 def cells_from_polyline(xy_cell: np.ndarray, usable: np.ndarray) -> list[tuple[int, int]]:
     """An 8-connected chain of usable cells along a polyline in cell coordinates."""
-    from planner.demos import densify
+    from hfnav.planner.demos import densify
 
     pts, _ = densify(np.asarray(xy_cell, float), 0.1)
     ij = np.floor(pts[:, ::-1] + 0.5).astype(int)

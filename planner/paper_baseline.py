@@ -39,8 +39,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
 
-from planner.demos import Supervision
-from planner.field import (
+from hfnav.planner.demos import Supervision
+from hfnav.planner.field import (
     NEIGHBOUR_OFFSETS_IJ,
     SorSettings,
     _solve_sor,
@@ -49,7 +49,7 @@ from planner.field import (
     weight_derivatives,
     weights,
 )
-from planner.learn import LearnResult, LearnSettings, _Recorder, _Stop, gradient_descent
+from hfnav.planner.learn import LearnResult, LearnSettings, _Recorder, _Stop, gradient_descent
 
 __all__ = ["PaperBaseline", "learn_paper"]
 

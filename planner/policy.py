@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.field import NEIGHBOUR_OFFSETS_IJ, HarmonicField
+from hfnav.planner.field import NEIGHBOUR_OFFSETS_IJ, HarmonicField
 
 __all__ = [
     "PathResult",

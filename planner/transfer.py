@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.demos import Supervision, SupervisionSettings
-from planner.features import FeatureSpec, cell_features
-from planner.learn import FieldObjective, angle_errors
+from hfnav.planner.demos import Supervision, SupervisionSettings
+from hfnav.planner.features import FeatureSpec, cell_features
+from hfnav.planner.learn import FieldObjective, angle_errors
 
 __all__ = ["TRANSFER_SUPERVISION", "FeatureModel", "TransferResult", "fit_feature_model"]
 

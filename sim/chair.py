@@ -216,7 +216,7 @@ class Chair:
     """
 
     def __init__(self, client: int, params: ChairParams, start_xy_m, start_yaw_rad: float):
-        from sim import import_pybullet
+        from hfnav.sim import import_pybullet
 
         pb = import_pybullet()
 

@@ -19,13 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.field import HarmonicField
-from planner.metrics import hausdorff, mean_deviation
-from planner.policy import descent_directions, extract_path
-from sim.chair import Chair
-from sim.controller import PathTracker
-from sim.planning import PlanningProblem
-from sim.world import PHYSICS_DT_S, World
+from hfnav.planner.field import HarmonicField
+from hfnav.planner.metrics import hausdorff, mean_deviation
+from hfnav.planner.policy import descent_directions, extract_path
+from hfnav.sim.chair import Chair
+from hfnav.sim.controller import PathTracker
+from hfnav.sim.planning import PlanningProblem
+from hfnav.sim.world import PHYSICS_DT_S, World
 
 __all__ = ["EpisodeResult", "plan_path_xy_m", "random_starts", "run_episode"]
 

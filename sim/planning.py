@@ -12,14 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.demos import DemoError, SupervisionSettings, supervision_from_demos
-from planner.field import goal_connected
-from planner.grid import OccupancyGrid
-from planner.learn import LearnResult, LearnSettings, learn
-from planner.paper_baseline import learn_paper
-from planner.policy import segment_cells
-from sim.demo_csv import DemoRecording, read_demo_csv
-from sim.scenario import Scenario
+from hfnav.planner.demos import DemoError, SupervisionSettings, supervision_from_demos
+from hfnav.planner.field import goal_connected
+from hfnav.planner.grid import OccupancyGrid
+from hfnav.planner.learn import LearnResult, LearnSettings, learn
+from hfnav.planner.paper_baseline import learn_paper
+from hfnav.planner.policy import segment_cells
+from hfnav.sim.demo_csv import DemoRecording, read_demo_csv
+from hfnav.sim.scenario import Scenario
 
 __all__ = ["PlanningProblem", "TaskError", "learn_problem", "load_demos", "problem_for"]
 

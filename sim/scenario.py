@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from planner.demos import SupervisionSettings
-from planner.grid import OccupancyGrid
-from planner.learn import LearnSettings
-from sim.chair import ChairParams
-from sim.controller import ControllerSettings
+from hfnav.planner.demos import SupervisionSettings
+from hfnav.planner.grid import OccupancyGrid
+from hfnav.planner.learn import LearnSettings
+from hfnav.sim.chair import ChairParams
+from hfnav.sim.controller import ControllerSettings
 
 __all__ = [
     "Box",

@@ -27,9 +27,9 @@ class SweepTask:
 
 @lru_cache(maxsize=8)
 def _problem(scenario_path: str):
-    from sim.planning import problem_for
-    from sim.scenario import load_scenario
-    from sim.world import World
+    from hfnav.sim.planning import problem_for
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.world import World
 
     sc = load_scenario(scenario_path)
     if sc.grid_only:
@@ -40,8 +40,8 @@ def _problem(scenario_path: str):
 
 @lru_cache(maxsize=16)
 def _field(scenario_path: str, kind: str):
-    from planner.field import solve_field
-    from sim.planning import learn_problem, load_demos
+    from hfnav.planner.field import solve_field
+    from hfnav.sim.planning import learn_problem, load_demos
 
     problem = _problem(scenario_path)
     params = None
@@ -55,7 +55,7 @@ def _field(scenario_path: str, kind: str):
 
 def plan_tasks(scenarios: list[str], starts: int, seed: int, fields: tuple[str, ...] = ("generic",)) -> list[SweepTask]:
     """The episodes of a sweep: ``starts`` random starts per scenario, each driven with every field."""
-    from sim.episode import random_starts
+    from hfnav.sim.episode import random_starts
 
     tasks = []
     for k, path in enumerate(scenarios):
@@ -68,7 +68,7 @@ def plan_tasks(scenarios: list[str], starts: int, seed: int, fields: tuple[str, 
 
 def run_task(task: SweepTask) -> dict:
     """Run one episode; returns its metrics with the task's identity."""
-    from sim.episode import run_episode
+    from hfnav.sim.episode import run_episode
 
     problem = _problem(task.scenario)
     ep = run_episode(

@@ -295,8 +295,8 @@ def teleop(
 
     The physics, limits and control rate are those of autonomous episodes.
     """
-    from sim.chair import Chair
-    from sim.world import PHYSICS_DT_S
+    from hfnav.sim.chair import Chair
+    from hfnav.sim.world import PHYSICS_DT_S
 
     params, ctl = scenario.chair, scenario.controller
     chair = Chair(world.client, params, start_xy_m, start_yaw_rad)

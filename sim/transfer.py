@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.demos import supervision_from_demos
-from planner.field import solve_field
-from planner.maxent_irl import fit_maxent_irl, irl_path_xy_cell
-from planner.policy import validity
-from planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
+from hfnav.planner.demos import supervision_from_demos
+from hfnav.planner.field import solve_field
+from hfnav.planner.maxent_irl import fit_maxent_irl, irl_path_xy_cell
+from hfnav.planner.policy import validity
+from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
 
 __all__ = ["Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
 
@@ -46,9 +46,9 @@ def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
 
 
 def _problem(scenario_path: Path):
-    from sim.planning import problem_for
-    from sim.scenario import load_scenario
-    from sim.world import World
+    from hfnav.sim.planning import problem_for
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.world import World
 
     sc = load_scenario(scenario_path)
     with World(sc) as world:
@@ -56,8 +56,8 @@ def _problem(scenario_path: Path):
 
 
 def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), say=lambda s: None) -> list[dict]:
-    from sim.episode import run_episode
-    from sim.planning import load_demos
+    from hfnav.sim.episode import run_episode
+    from hfnav.sim.planning import load_demos
 
     a, b = _problem(pair.train), _problem(pair.test)
     train = [d[0] for d in load_demos(a, "train")]

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.grid import OccupancyGrid, load_ros_map
-from sim.chair import FLOOR_GROUP, SCENE_GROUP
-from sim.scenario import Scenario
+from hfnav.planner.grid import OccupancyGrid, load_ros_map
+from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP
+from hfnav.sim.scenario import Scenario
 
 __all__ = ["RAY_BATCH", "SceneBox", "World", "merge_rectangles"]
 
@@ -76,7 +76,7 @@ class World:
     """
 
     def __init__(self, scenario: Scenario, *, gui: bool = False):
-        from sim import import_pybullet
+        from hfnav.sim import import_pybullet
 
         pb = import_pybullet()
         import pybullet_data

@@ -9,7 +9,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
-EPIC = ROOT.parent / "shared" / "maps" / "epic"
+EPIC = SCENARIOS / "maps" / "epic"
 
 
 def random_problem(rng: np.random.Generator, *, rows=None, cols=None, density=None, n_goals=None, t_max=6.0):

@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.demos import SupervisionSettings, supervision_from_demos
-from planner.field import SorSettings, solve_field
-from planner.grid import load_epic_png
-from planner.learn import LearnSettings, learn
-from planner.metrics import hausdorff
-from planner.paper_baseline import learn_paper
-from planner.policy import extract_path, validity
+from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
+from hfnav.planner.field import SorSettings, solve_field
+from hfnav.planner.grid import load_epic_png
+from hfnav.planner.learn import LearnSettings, learn
+from hfnav.planner.metrics import hausdorff
+from hfnav.planner.paper_baseline import learn_paper
+from hfnav.planner.policy import extract_path, validity
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
-EPIC_DIRS = (Path(__file__).resolve().parent.parent.parent / "shared" / "maps" / "epic",)
+EPIC_DIR = SCENARIOS / "maps" / "epic"
 EXPERIMENTS = ("wall", "hallway", "circle", "five_goals")
 INDOOR = ("apartment", "office", "lounge", "gallery")
 
@@ -66,7 +66,7 @@ def _median_time(fn, repeats: int, *, repeat_below_s: float = 0.0) -> tuple[floa
 
 
 def _experiment(name):
-    from sim.scenario import load_scenario
+    from hfnav.sim.scenario import load_scenario
 
     sc = load_scenario(SCENARIOS / f"paper_{name}.toml")
     grid, goal = sc.cell_grid()
@@ -129,9 +129,9 @@ def _learn_row(name, method, supervision, res) -> dict:
 
 
 def bench_learner_scale(quick: bool, say) -> list[dict]:
-    from sim.planning import learn_problem, load_demos, problem_for
-    from sim.scenario import load_scenario
-    from sim.world import World
+    from hfnav.sim.planning import learn_problem, load_demos, problem_for
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.world import World
 
     rows = []
     resolutions = (0.2, 0.1) if quick else (0.2, 0.1, 0.05)
@@ -178,13 +178,10 @@ def _synthetic(n: int, rng: np.random.Generator):
 def bench_solver(quick: bool, say) -> list[dict]:
     rng = np.random.default_rng(0)
     maps = [(f"random_{n}", *_synthetic(n, rng)) for n in ((32, 128, 512) if quick else (32, 128, 512, 1024))]
-    epic = []
-    for folder in EPIC_DIRS:
-        if folder.is_dir():
-            names = sorted(p.stem for p in folder.glob("*.png"))
-            if quick:
-                names = [n for n in names if n in ("umass", "c_space", "small_maze")]
-            epic += [(f"epic/{n}", *load_epic_png(folder / f"{n}.png")) for n in names]
+    names = sorted(p.stem for p in EPIC_DIR.glob("*.png"))
+    if quick:
+        names = [n for n in names if n in ("umass", "c_space", "small_maze")]
+    epic = [(f"epic/{n}", *load_epic_png(EPIC_DIR / f"{n}.png")) for n in names]
     rows = []
     sor_budget = 5.0 if quick else 60.0
     for name, occ, goal in maps + [(n, g.occupied, goal) for n, g, goal in epic]:
@@ -217,14 +214,14 @@ def bench_solver(quick: bool, say) -> list[dict]:
 
 
 def bench_sim(quick: bool, say) -> dict:
-    from planner.field import solve_field as solve
-    from sim.chair import Chair
-    from sim.controller import PathTracker
-    from sim.episode import _footprint_offsets, obstacle_clearance, plan_path_xy_m, random_starts, run_episode
-    from sim.planning import problem_for
-    from sim.rerun_log import RunLog
-    from sim.scenario import load_scenario
-    from sim.world import World
+    from hfnav.planner.field import solve_field as solve
+    from hfnav.sim.chair import Chair
+    from hfnav.sim.controller import PathTracker
+    from hfnav.sim.episode import _footprint_offsets, obstacle_clearance, plan_path_xy_m, random_starts, run_episode
+    from hfnav.sim.planning import problem_for
+    from hfnav.sim.rerun_log import RunLog
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.world import World
 
     out: dict = {}
     sc = load_scenario(SCENARIOS / "office.toml")
@@ -319,7 +316,7 @@ def run_bench(quick: bool, say=print) -> dict:
     say("simulation")
     result["sim"] = bench_sim(quick, say)
     try:
-        from sim.transfer import bench_transfer
+        from hfnav.sim.transfer import bench_transfer
     except ImportError:
         bench_transfer = None
     if bench_transfer is not None:

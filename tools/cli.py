@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _dispatch(args) -> int:
-    from tools import commands
+    from hfnav.tools import commands
 
     handlers = {
         "run": commands.cmd_run,
@@ -124,16 +124,16 @@ def _dispatch(args) -> int:
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    from planner.demos import DemoError
-    from planner.grid import MapFormatError
-    from planner.learn import LearningError
-    from planner.policy import UnreachableError
-    from planner.profile import ProfileError
-    from sim.demo_csv import DemoCsvError
-    from sim.planning import TaskError
-    from sim.scenario import ScenarioError
-    from sim.teleop import ScriptError
-    from tools.common import InputError
+    from hfnav.planner.demos import DemoError
+    from hfnav.planner.grid import MapFormatError
+    from hfnav.planner.learn import LearningError
+    from hfnav.planner.policy import UnreachableError
+    from hfnav.planner.profile import ProfileError
+    from hfnav.sim.demo_csv import DemoCsvError
+    from hfnav.sim.planning import TaskError
+    from hfnav.sim.scenario import ScenarioError
+    from hfnav.sim.teleop import ScriptError
+    from hfnav.tools.common import InputError
 
     return (
         InputError, ScenarioError, TaskError, DemoCsvError, DemoError, MapFormatError,

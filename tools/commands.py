@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.demos import SupervisionSettings
-from planner.field import SorSettings, solve_field
-from planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
-from planner.learn import LearnResult, LearnSettings
-from planner.policy import validity
-from planner.profile import Profile, load_profile, save_profile
-from tools.common import InputError, Progress, check_writable_dir, check_writable_file, write_json_atomic
+from hfnav.planner.demos import SupervisionSettings
+from hfnav.planner.field import SorSettings, solve_field
+from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
+from hfnav.planner.learn import LearnResult, LearnSettings
+from hfnav.planner.policy import validity
+from hfnav.planner.profile import Profile, load_profile, save_profile
+from hfnav.tools.common import InputError, Progress, check_writable_dir, check_writable_file, write_json_atomic
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -92,7 +92,7 @@ def cmd_field(args) -> int:
 
 # -- scenarios ----------------------------------------------------------------------------------
 def cmd_scenarios(args) -> int:
-    from sim.scenario import ScenarioError, load_scenario
+    from hfnav.sim.scenario import ScenarioError, load_scenario
 
     folder = Path(args.dir) if args.dir else SCENARIO_DIR
     files = sorted(folder.glob("*.toml"))
@@ -131,8 +131,8 @@ def _settings(args, scenario, method: str) -> LearnSettings:
 
 
 def _problem(scenario):
-    from sim.planning import problem_for
-    from sim.world import World
+    from hfnav.sim.planning import problem_for
+    from hfnav.sim.world import World
 
     if scenario.grid_only:
         return problem_for(scenario)
@@ -141,7 +141,7 @@ def _problem(scenario):
 
 
 def learn_scenario(args, scenario, problem) -> tuple[LearnResult | None, list]:
-    from sim.planning import learn_problem, load_demos
+    from hfnav.sim.planning import learn_problem, load_demos
 
     demos = load_demos(problem, "train")
     if not demos:
@@ -198,7 +198,7 @@ def _learn_summary(result: LearnResult) -> dict:
 
 
 def cmd_learn(args) -> int:
-    from sim.scenario import load_scenario
+    from hfnav.sim.scenario import load_scenario
 
     out = check_writable_file(args.out)
     if args.rrd:
@@ -213,7 +213,7 @@ def cmd_learn(args) -> int:
     save_profile(out, _profile(scenario, problem, result, args, demos))
     summary = _learn_summary(result)
     if args.rrd:
-        from sim.rerun_log import RunLog
+        from hfnav.sim.rerun_log import RunLog
 
         log = RunLog(args.rrd, recording_name=f"learn-{scenario.name}")
         try:
@@ -237,9 +237,9 @@ def cmd_learn(args) -> int:
 
 
 def _learn_features(args, scenario, problem, out) -> int:
-    from planner.demos import supervision_from_demos
-    from planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
-    from sim.planning import load_demos
+    from hfnav.planner.demos import supervision_from_demos
+    from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
+    from hfnav.sim.planning import load_demos
 
     demos = load_demos(problem, "train")
     if not demos:
@@ -284,7 +284,7 @@ def _learn_features(args, scenario, problem, out) -> int:
 
 def _profile_params(path, problem) -> tuple[np.ndarray, str]:
     """Parameters for this problem's grid from a profile: per-cell (same shape) or a feature model."""
-    from planner.transfer import FeatureModel
+    from hfnav.planner.transfer import FeatureModel
 
     prof = load_profile(path)
     if prof.kind == "features":
@@ -298,12 +298,12 @@ def _profile_params(path, problem) -> tuple[np.ndarray, str]:
 
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args) -> int:
-    from sim.episode import plan_path_xy_m, run_episode
-    from sim.planning import load_demos
-    from sim.rerun_log import RunLog
-    from sim.scenario import load_scenario
-    from sim.world import World
-    from tools.figures import fields_figure, learning_figure
+    from hfnav.sim.episode import plan_path_xy_m, run_episode
+    from hfnav.sim.planning import load_demos
+    from hfnav.sim.rerun_log import RunLog
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.world import World
+    from hfnav.tools.figures import fields_figure, learning_figure
 
     scenario = load_scenario(args.scenario)
     out_dir = check_writable_dir(args.out)
@@ -366,7 +366,7 @@ def cmd_run(args) -> int:
             log.log_scene(world.boxes)
         log.log_demos(demos_xy_m)
         for label, f in fields.items():
-            from planner.policy import descent_directions
+            from hfnav.planner.policy import descent_directions
 
             log.log_field(label, problem.cspace, f, descent_directions(f))
             log.log_plan(label, plan_path_xy_m(problem, f, start_xy))
@@ -444,13 +444,13 @@ def _print_run_summary(report, json_path, rrd_path, figures) -> None:
 def cmd_teleop(args) -> int:
     import signal
 
-    from sim import import_pybullet
-    from sim.demo_csv import DemoWriter
-    from sim.planning import problem_for
-    from sim.rerun_log import RunLog
-    from sim.scenario import load_scenario
-    from sim.teleop import GamepadInput, GuiInput, ScriptInput, TerminalInput, teleop
-    from sim.world import World
+    from hfnav.sim import import_pybullet
+    from hfnav.sim.demo_csv import DemoWriter
+    from hfnav.sim.planning import problem_for
+    from hfnav.sim.rerun_log import RunLog
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.teleop import GamepadInput, GuiInput, ScriptInput, TerminalInput, teleop
+    from hfnav.sim.world import World
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
@@ -543,7 +543,7 @@ def cmd_teleop(args) -> int:
 
 # -- bench and sweep ----------------------------------------------------------------------------
 def cmd_bench(args) -> int:
-    from tools.bench import markdown, run_bench
+    from hfnav.tools.bench import markdown, run_bench
 
     out = check_writable_file(args.out)
     result = run_bench(args.quick, say=lambda msg: print(msg, flush=True))
@@ -560,8 +560,8 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from sim.scenario import load_scenario
-    from sim.sweep import aggregate, plan_tasks, run_sweep
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.sweep import aggregate, plan_tasks, run_sweep
 
     out = check_writable_file(args.out)
     if args.starts < 1 or args.workers < 1:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.policy import descent_directions
+from hfnav.planner.policy import descent_directions
 
 __all__ = ["fields_figure", "learning_figure"]
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from planner.field import (
+from hfnav.planner.field import (
     NEIGHBOUR_OFFSETS_IJ,
     SorSettings,
     assemble,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map, save_ros_map
+from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map, save_ros_map
 from tests.conftest import EPIC
 
 
@@ -77,7 +77,6 @@ def test_ros_map_errors_name_the_file(tmp_path):
         load_ros_map(tmp_path / "nope.yaml")
 
 
-@pytest.mark.skipif(not (EPIC / "basic.png").exists(), reason="the shared epic maps are not beside this checkout")
 def test_epic_png_encoding():
     grid, goal = load_epic_png(EPIC / "umass.png")
     assert grid.shape == (700, 218)

@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from planner.demos import DemoError, SupervisionSettings, supervision_from_demos
-from planner.field import solve_field
-from planner.learn import FieldObjective, LearnSettings, learn
-from planner.metrics import hausdorff
-from planner.paper_baseline import PaperBaseline, learn_paper
-from planner.policy import extract_path, validity
-from planner.profile import Profile, ProfileError, load_profile, save_profile
-from sim.scenario import load_scenario
+from hfnav.planner.demos import DemoError, SupervisionSettings, supervision_from_demos
+from hfnav.planner.field import solve_field
+from hfnav.planner.learn import FieldObjective, LearnSettings, learn
+from hfnav.planner.metrics import hausdorff
+from hfnav.planner.paper_baseline import PaperBaseline, learn_paper
+from hfnav.planner.policy import extract_path, validity
+from hfnav.planner.profile import Profile, ProfileError, load_profile, save_profile
+from hfnav.sim.scenario import load_scenario
 from tests.conftest import SCENARIOS, random_problem
 
 EXPERIMENTS = ("wall", "hallway", "circle", "five_goals")

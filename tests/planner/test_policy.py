@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from planner.field import solve_field
-from planner.policy import (
+from hfnav.planner.field import solve_field
+from hfnav.planner.policy import (
     UnreachableError,
     descent_directions,
     discrete_chain,

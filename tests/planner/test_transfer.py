@@ -1,11 +1,11 @@
 import numpy as np
 
-from planner.demos import SupervisionSettings, supervision_from_demos
-from planner.features import FeatureSpec, axis_distances_m, cell_features
-from planner.field import solve_field
-from planner.maxent_irl import MaxEntGrid, fit_maxent_irl, irl_path_xy_cell
-from planner.policy import validity
-from planner.transfer import FeatureModel, fit_feature_model
+from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
+from hfnav.planner.features import FeatureSpec, axis_distances_m, cell_features
+from hfnav.planner.field import solve_field
+from hfnav.planner.maxent_irl import MaxEntGrid, fit_maxent_irl, irl_path_xy_cell
+from hfnav.planner.policy import validity
+from hfnav.planner.transfer import FeatureModel, fit_feature_model
 from tests.conftest import random_problem
 
 
@@ -33,7 +33,7 @@ def test_feature_model_gradient_is_the_chain_rule_of_the_adjoint(rng):
     occ, goal, demo = _corridor(20)
     sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(mode="tube"))
     spec = FeatureSpec()
-    from planner.learn import FieldObjective
+    from hfnav.planner.learn import FieldObjective
 
     obj = FieldObjective(occ, goal, sup)
     phi = cell_features(occ, 0.1, spec, goal).reshape(spec.n_features, -1)[:, obj.cells]
@@ -60,8 +60,8 @@ def test_a_side_preference_transfers_to_a_longer_corridor_and_stays_valid():
     model = FeatureModel.from_arrays(fit.model.to_arrays())  # the profile round trip
     fb = solve_field(occ_b, goal_b, model.params(occ_b, 0.1, goal_b))
     assert validity(fb).valid_fraction == 1.0
-    from planner.metrics import hausdorff
-    from planner.policy import extract_path
+    from hfnav.planner.metrics import hausdorff
+    from hfnav.planner.policy import extract_path
 
     learned = hausdorff(extract_path(fb, demo_b[0]).xy_cell, demo_b, spacing=0.05)
     generic = hausdorff(extract_path(solve_field(occ_b, goal_b), demo_b[0]).xy_cell, demo_b, spacing=0.05)

@@ -2,10 +2,10 @@ import math
 
 import numpy as np
 
-from sim.chair import Chair, ChairParams, chair_urdf
-from sim.controller import ControllerSettings, PathTracker
-from sim.scenario import load_scenario
-from sim.world import PHYSICS_DT_S, World
+from hfnav.sim.chair import Chair, ChairParams, chair_urdf
+from hfnav.sim.controller import ControllerSettings, PathTracker
+from hfnav.sim.scenario import load_scenario
+from hfnav.sim.world import PHYSICS_DT_S, World
 from tests.conftest import SCENARIOS
 
 

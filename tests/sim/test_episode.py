@@ -3,11 +3,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.field import solve_field
-from sim.episode import random_starts, run_episode
-from sim.planning import learn_problem, load_demos, problem_for
-from sim.scenario import load_scenario
-from sim.world import World
+from hfnav.planner.field import solve_field
+from hfnav.sim.episode import random_starts, run_episode
+from hfnav.sim.planning import learn_problem, load_demos, problem_for
+from hfnav.sim.scenario import load_scenario
+from hfnav.sim.world import World
 from tests.conftest import SCENARIOS
 
 INDOOR = ("apartment", "office", "lounge", "gallery")

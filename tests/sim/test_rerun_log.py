@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.chair import ChairParams
-from sim.episode import TRACE_KEYS, EpisodeResult
-from sim.rerun_log import RunLog
+from hfnav.sim.chair import ChairParams
+from hfnav.sim.episode import TRACE_KEYS, EpisodeResult
+from hfnav.sim.rerun_log import RunLog
 from tests.conftest import ROOT, SCENARIOS
 
 RERUN = Path(sys.executable).parent / "rerun"
-ENV = {**os.environ, "PYTHONPATH": str(ROOT), "RERUN_ANALYTICS": "false"}
+ENV = {**os.environ, "RERUN_ANALYTICS": "false"}
 
 
 def verify(path: Path) -> None:
@@ -41,7 +41,7 @@ def has_blueprint(listing: str) -> bool:
 
 def hfnav(*args):
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", *map(str, args)], cwd=ROOT, env=ENV, capture_output=True, text=True,
+        [sys.executable, "-m", "hfnav.tools.cli", *map(str, args)], cwd=ROOT, env=ENV, capture_output=True, text=True,
         stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr

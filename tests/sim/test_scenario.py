@@ -1,6 +1,6 @@
 import pytest
 
-from sim.scenario import ScenarioError, load_scenario
+from hfnav.sim.scenario import ScenarioError, load_scenario
 from tests.conftest import SCENARIOS
 
 MINIMAL = """

@@ -3,7 +3,7 @@ import os
 import subprocess
 import sys
 
-from sim.sweep import aggregate, plan_tasks, run_sweep
+from hfnav.sim.sweep import aggregate, plan_tasks, run_sweep
 from tests.conftest import ROOT, SCENARIOS
 
 SCEN = [str(SCENARIOS / "gallery.toml"), str(SCENARIOS / "lounge.toml")]
@@ -22,11 +22,11 @@ def test_process_pool_matches_serial_and_the_plan_is_seeded():
 
 
 def test_ray_sweep_is_identical_to_the_process_pool(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
 
     def sweep(*extra, out):
         proc = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "sweep", *SCEN, "--starts", "3", "--seed", "5", "--out", str(out), *extra],
+            [sys.executable, "-m", "hfnav.tools.cli", "sweep", *SCEN, "--starts", "3", "--seed", "5", "--out", str(out), *extra],
             cwd=ROOT, env=env, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=600,
         )  # fmt: skip
         assert proc.returncode == 0, proc.stdout + proc.stderr

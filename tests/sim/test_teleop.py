@@ -9,18 +9,18 @@ import time
 import numpy as np
 import pytest
 
-from planner.field import solve_field
-from sim.demo_csv import DemoCsvError, read_demo_csv
-from sim.episode import run_episode
-from sim.planning import learn_problem, load_demos, problem_for
-from sim.scenario import load_scenario
-from sim.teleop import KeyLatch, ScriptError, parse_script
-from sim.world import World
+from hfnav.planner.field import solve_field
+from hfnav.sim.demo_csv import DemoCsvError, read_demo_csv
+from hfnav.sim.episode import run_episode
+from hfnav.sim.planning import learn_problem, load_demos, problem_for
+from hfnav.sim.scenario import load_scenario
+from hfnav.sim.teleop import KeyLatch, ScriptError, parse_script
+from hfnav.sim.world import World
 from tests.conftest import ROOT, SCENARIOS
 
 
 def _env():
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
+    return dict(os.environ)
 
 
 def test_key_latch_steps_and_stops():
@@ -54,7 +54,7 @@ def test_terminal_teleop_through_a_pty(tmp_path):
             [
                 sys.executable,
                 "-m",
-                "tools.cli",
+                "hfnav.tools.cli",
                 "teleop",
                 str(SCENARIOS / "gallery.toml"),
                 "--out",
@@ -102,7 +102,7 @@ def test_killed_recording_loads_up_to_its_last_tick(tmp_path):
     script.write_text("0.0 set 0.4 0.0\n200.0 quit\n")
     out = tmp_path / "demo.csv"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", f"script:{script}"],
+        [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", f"script:{script}"],
         cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     deadline = time.time() + 60
@@ -123,7 +123,7 @@ def test_existing_recording_is_not_overwritten(tmp_path):
     args = [
         sys.executable,
         "-m",
-        "tools.cli",
+        "hfnav.tools.cli",
         "teleop",
         str(SCENARIOS / "gallery.toml"),
         "--out",
@@ -150,7 +150,7 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     script.write_text((SCENARIOS / "demos" / "gallery_wall_follow.script").read_text())
     csv = tmp_path / "demo.csv"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(csv), "--input", f"script:{script}"],
+        [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(csv), "--input", f"script:{script}"],
         cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
@@ -172,7 +172,7 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     assert ep.hausdorff_to_demo_m <= 0.25
     # And through the commands: run with that scenario exits 0 and reports the same bound.
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "run", str(scen), "--out", str(tmp_path / "runs")],
+        [sys.executable, "-m", "hfnav.tools.cli", "run", str(scen), "--out", str(tmp_path / "runs")],
         cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr

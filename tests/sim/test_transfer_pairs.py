@@ -1,6 +1,6 @@
 import pytest
 
-from sim.transfer import evaluate_pair, load_pairs
+from hfnav.sim.transfer import evaluate_pair, load_pairs
 
 PAIRS = {p.name: p for p in load_pairs()}
 

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from planner.grid import OccupancyGrid, save_ros_map
-from sim.chair import Chair
-from sim.planning import TaskError, problem_for
-from sim.scenario import load_scenario
-from sim.world import RAY_BATCH, World, merge_rectangles
+from hfnav.planner.grid import OccupancyGrid, save_ros_map
+from hfnav.sim.chair import Chair
+from hfnav.sim.planning import TaskError, problem_for
+from hfnav.sim.scenario import load_scenario
+from hfnav.sim.world import RAY_BATCH, World, merge_rectangles
 from tests.conftest import SCENARIOS
 
 

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from planner.grid import OccupancyGrid, save_ros_map
-from planner.profile import Profile, save_profile
+from hfnav.planner.grid import OccupancyGrid, save_ros_map
+from hfnav.planner.profile import Profile, save_profile
 from tests.conftest import ROOT, SCENARIOS
 
 GRID = """
@@ -33,9 +33,9 @@ DEMO_HEADER = "t_s,x_m,y_m,yaw_rad\n"
 
 def hfnav(*args, cwd=None):
     return subprocess.run(
-        [sys.executable, "-m", "tools.cli", *map(str, args)],
+        [sys.executable, "-m", "hfnav.tools.cli", *map(str, args)],
         capture_output=True, text=True, cwd=cwd or ROOT, stdin=subprocess.DEVNULL, timeout=300,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env=dict(os.environ),
     )  # fmt: skip
 
 
