@@ -24,7 +24,7 @@ $(DEV_STAMP): $(RUN_STAMP)
 	touch $@
 
 demo: install
-	$(BIN)/hfnav run scenarios/office.toml --out runs
+	$(BIN)/hfnav run scenarios/office.toml --out runs --force
 	@echo "next: open runs/office_fields.png, or review the run with: $(BIN)/rerun runs/office.rrd"
 
 test: install-dev

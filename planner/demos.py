@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hfnav.planner.policy import segment_cells
+from hfnav.planner.grid import in_bounds, segment_cells, xy_cell_to_ij
 
-__all__ = ["DemoError", "Supervision", "SupervisionSettings", "densify", "supervision_from_demos"]
+__all__ = ["DemoError", "Supervision", "SupervisionSettings", "densify", "first_crossing", "supervision_from_demos"]
 
 
 class DemoError(ValueError):
@@ -108,21 +108,33 @@ def densify(xy_cell: np.ndarray, spacing_cell: float) -> tuple[np.ndarray, np.nd
     return np.concatenate(points), np.concatenate(tangents)
 
 
+def first_crossing(xy_cell: np.ndarray, blocked: np.ndarray) -> tuple[str, tuple[int, int]] | None:
+    """Where a polyline (n, 2) in cell coordinates first leaves the grid or enters a blocked cell.
+
+    Returns ``("off", ij)`` or ``("blocked", ij)`` for the first such cell along it, else None.
+    """
+    for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
+        ij = segment_cells(a, b)
+        off = ~in_bounds(ij, blocked.shape)
+        bad = off.copy()
+        bad[~off] = blocked[ij[~off, 0], ij[~off, 1]]
+        if bad.any():
+            k = int(np.argmax(bad))
+            return ("off" if off[k] else "blocked"), (int(ij[k, 0]), int(ij[k, 1]))
+    return None
+
+
 def _check_demo(xy: np.ndarray, usable: np.ndarray, k: int, allow_blocked: bool = False) -> None:
-    rows, cols = usable.shape
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
         raise DemoError(f"demonstration {k}: needs at least two (x, y) points")
     if not np.isfinite(xy).all():
         raise DemoError(f"demonstration {k}: contains NaN or infinite coordinates")
-    for a, b in zip(xy[:-1], xy[1:], strict=True):
-        ij = segment_cells(a, b)
-        off = ~((ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols))
-        if off.any():
-            raise DemoError(f"demonstration {k}: leaves the map near cell {tuple(ij[off][0])}")
-        bad = ~usable[ij[:, 0], ij[:, 1]]
-        if bad.any() and not allow_blocked:
-            i, j = ij[bad][0]
-            raise DemoError(f"demonstration {k}: passes through obstacle cell (row {i}, col {j})")
+    crossing = first_crossing(xy, np.zeros(usable.shape, bool) if allow_blocked else ~usable)
+    if crossing is not None:
+        kind, (i, j) = crossing
+        if kind == "off":
+            raise DemoError(f"demonstration {k}: leaves the map near cell {(i, j)}")
+        raise DemoError(f"demonstration {k}: passes through obstacle cell (row {i}, col {j})")
 
 
 def supervision_from_demos(
@@ -158,13 +170,13 @@ def supervision_from_demos(
         xy = np.asarray(demo, dtype=float)
         _check_demo(xy, usable, k, allow_blocked)
         p, t = densify(xy, settings.spacing_cell)
-        pij = np.floor(p[:, ::-1] + 0.5).astype(np.int64)
+        pij = xy_cell_to_ij(p)
         ok = usable[pij[:, 0], pij[:, 1]]
         pts.append(p[ok])
         tans.append(t[ok])
     points = np.concatenate(pts)
     tangents = np.concatenate(tans)
-    ij = np.floor(points[:, ::-1] + 0.5).astype(np.int64)
+    ij = xy_cell_to_ij(points)
     path_flat = ij[:, 0] * cols + ij[:, 1]
     goal_flat = goal.ravel()
     on_goal = goal_flat[path_flat]

@@ -13,8 +13,9 @@ with world ``x``; this is the ROS ``nav_msgs/OccupancyGrid`` layout. The centre 
 so ``origin_xy_m`` is the world position of the outer corner of cell ``(0, 0)``. Image files
 store their top row first; loaders flip them so that grid row 0 is the bottom of the map.
 
-Continuous cell coordinates ``xy_cell`` (used by path extraction) put the centre of cell
-``(i, j)`` at ``(x, y) = (j, i)``.
+Continuous cell coordinates ``xy_cell`` (used by path extraction and learning) put the centre
+of cell ``(i, j)`` at ``(x, y) = (j, i)``; :func:`xy_cell_to_ij` rounds them to cells and
+:func:`in_bounds` checks cells against a grid's shape. Every other module converts through these.
 """
 
 from __future__ import annotations
@@ -30,10 +31,51 @@ from scipy import ndimage
 __all__ = [
     "MapFormatError",
     "OccupancyGrid",
+    "in_bounds",
     "load_epic_png",
     "load_ros_map",
     "save_ros_map",
+    "segment_cells",
+    "xy_cell_to_ij",
 ]
+
+
+def xy_cell_to_ij(xy_cell) -> np.ndarray:
+    """Continuous cell coordinates (..., 2), ``(x, y)`` with cell centres at integers, to the
+    cells (..., 2) ``(row, col)`` that contain them (half-integers round up)."""
+    xy = np.asarray(xy_cell, dtype=float)
+    return np.floor(xy[..., ::-1] + 0.5).astype(np.int64)
+
+
+def in_bounds(ij, shape: tuple[int, int]) -> np.ndarray:
+    """Boolean (...): True where cells ``ij`` (..., 2) ``(row, col)`` lie on a grid of ``shape``."""
+    ij = np.asarray(ij)
+    rows, cols = shape
+    return (ij[..., 0] >= 0) & (ij[..., 0] < rows) & (ij[..., 1] >= 0) & (ij[..., 1] < cols)
+
+
+def segment_cells(p, q) -> np.ndarray:
+    """Cells ``(row, col)`` that the segment from ``p`` to ``q`` passes through, in order.
+
+    ``p`` and ``q`` are (2,) points in continuous cell coordinates; cell boundaries lie at
+    half-integers. Returns shape (k, 2).
+    """
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    d = q - p
+    ts = [0.0, 1.0]
+    for axis in (0, 1):
+        if d[axis] != 0:
+            lo, hi = sorted((p[axis], q[axis]))
+            for k in np.arange(np.ceil(lo - 0.5), np.floor(hi - 0.5) + 1):
+                t = (k + 0.5 - p[axis]) / d[axis]
+                if 0.0 < t < 1.0:
+                    ts.append(t)
+    ts = np.unique(ts)
+    ij = xy_cell_to_ij(p + np.outer((ts[:-1] + ts[1:]) / 2, d))
+    keep = np.ones(len(ij), bool)
+    keep[1:] = np.any(ij[1:] != ij[:-1], axis=1)
+    return ij[keep]
 
 
 class MapFormatError(ValueError):
@@ -106,10 +148,7 @@ class OccupancyGrid:
 
         Points off the map give indices outside ``[0, rows) x [0, cols)``; see :meth:`contains_ij`.
         """
-        xy_cell = self.xy_m_to_xy_cell(xy_m)
-        col = np.floor(xy_cell[..., 0] + 0.5).astype(np.int64)
-        row = np.floor(xy_cell[..., 1] + 0.5).astype(np.int64)
-        return np.stack([row, col], axis=-1)
+        return xy_cell_to_ij(self.xy_m_to_xy_cell(xy_m))
 
     def ij_to_xy_m(self, ij: np.ndarray) -> np.ndarray:
         """Cell indices (..., 2) as ``(row, col)`` -> world metres (..., 2) of the cell centres."""
@@ -118,9 +157,7 @@ class OccupancyGrid:
 
     def contains_ij(self, ij: np.ndarray) -> np.ndarray:
         """Boolean (...): True where ``ij`` (..., 2) lies on the grid."""
-        ij = np.asarray(ij)
-        rows, cols = self.shape
-        return (ij[..., 0] >= 0) & (ij[..., 0] < rows) & (ij[..., 1] >= 0) & (ij[..., 1] < cols)
+        return in_bounds(ij, self.shape)
 
     # -- derived grids --------------------------------------------------------------------------
     def with_occupied(self, occupied: np.ndarray) -> OccupancyGrid:
@@ -256,13 +293,27 @@ def load_ros_map(yaml_path: str | os.PathLike) -> OccupancyGrid:
     return OccupancyGrid(occupied, resolution_m, (origin[0], origin[1]), meta)
 
 
-def save_ros_map(grid: OccupancyGrid, yaml_path: str | os.PathLike, *, image_format: str = "pgm") -> Path:
-    """Write ``grid`` as a ROS map_server YAML and a PGM or PNG image beside it.
+def save_ros_map(
+    grid: OccupancyGrid,
+    yaml_path: str | os.PathLike,
+    image_path: str | os.PathLike | None = None,
+    *,
+    image_name: str | None = None,
+) -> Path:
+    """Write ``grid`` as a ROS map_server YAML and its image (PGM, or PNG by the suffix).
 
     Obstacles are written as 0 and free cells as 254 (map_server's own convention), with
     ``negate: 0``, ``occupied_thresh: 0.65`` and ``free_thresh: 0.196``, so that
-    :func:`load_ros_map` reads the same grid back. Both files are written to temporary names
-    and renamed, so an interrupted save leaves nothing half-written.
+    :func:`load_ros_map` reads the same grid back.
+
+    Parameters
+    ----------
+    yaml_path : path
+    image_path : path, optional
+        Default: ``yaml_path`` with the suffix ``.pgm``.
+    image_name : str, optional
+        The image's name as the YAML refers to it (default: ``image_path``'s name), for writing
+        both files under temporary names that are renamed later.
 
     Returns
     -------
@@ -270,28 +321,19 @@ def save_ros_map(grid: OccupancyGrid, yaml_path: str | os.PathLike, *, image_for
     """
     from PIL import Image
 
-    if image_format not in ("pgm", "png"):
-        raise ValueError(f"image_format must be 'pgm' or 'png', got {image_format!r}")
     yaml_path = Path(yaml_path)
-    image_path = yaml_path.with_suffix("." + image_format)
+    image_path = Path(image_path) if image_path is not None else yaml_path.with_suffix(".pgm")
+    image_format = "PNG" if image_path.suffix.lower() == ".png" else "PPM"
     pixels = np.where(grid.occupied[::-1], 0, 254).astype(np.uint8)
     ox, oy = grid.origin_xy_m
     text = (
-        f"image: {image_path.name}\n"
+        f"image: {image_name or image_path.name}\n"
         f"resolution: {grid.resolution_m!r}\n"
         f"origin: [{ox!r}, {oy!r}, 0.0]\n"
         "negate: 0\n"
         "occupied_thresh: 0.65\n"
         "free_thresh: 0.196\n"
     )
-    tmp_image = image_path.with_name(f".{image_path.name}.tmp")
-    tmp_yaml = yaml_path.with_name(f".{yaml_path.name}.tmp")
-    try:
-        Image.fromarray(pixels, mode="L").save(tmp_image, format="PPM" if image_format == "pgm" else "PNG")
-        tmp_yaml.write_text(text)
-        os.replace(tmp_image, image_path)
-        os.replace(tmp_yaml, yaml_path)
-    finally:
-        for tmp in (tmp_image, tmp_yaml):
-            tmp.unlink(missing_ok=True)
+    Image.fromarray(pixels, mode="L").save(image_path, format=image_format)
+    yaml_path.write_text(text)
     return image_path

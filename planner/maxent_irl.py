@@ -26,6 +26,7 @@ from scipy.special import logsumexp
 
 from hfnav.planner.features import FeatureSpec, cell_features
 from hfnav.planner.field import goal_connected
+from hfnav.planner.grid import in_bounds, xy_cell_to_ij
 
 __all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "cells_from_polyline", "fit_maxent_irl"]
 
@@ -38,10 +39,11 @@ def cells_from_polyline(xy_cell: np.ndarray, usable: np.ndarray) -> list[tuple[i
     from hfnav.planner.demos import densify
 
     pts, _ = densify(np.asarray(xy_cell, float), 0.1)
-    ij = np.floor(pts[:, ::-1] + 0.5).astype(int)
+    ij = xy_cell_to_ij(pts)
+    ij = ij[in_bounds(ij, usable.shape)]
     chain: list[tuple[int, int]] = []
     for i, j in ij:
-        if not (0 <= i < usable.shape[0] and 0 <= j < usable.shape[1]) or not usable[i, j]:
+        if not usable[i, j]:
             continue
         if chain and (i, j) == chain[-1]:
             continue
@@ -73,7 +75,7 @@ class MaxEntGrid:
         nxt, length = [], []
         for di, dj in _MOVES:
             a, b = r + di, c + dj
-            ok = (a >= 0) & (a < rows) & (b >= 0) & (b < cols)
+            ok = in_bounds(np.stack([a, b], axis=-1), self.shape)
             flat = np.where(ok, a * cols + b, 0)
             ok &= self.usable.ravel()[flat]
             if di and dj:  # no corner cutting

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hfnav.planner.field import NEIGHBOUR_OFFSETS_IJ, HarmonicField
+from hfnav.planner.grid import in_bounds, segment_cells, xy_cell_to_ij
 
 __all__ = [
     "PathResult",
@@ -28,7 +29,6 @@ __all__ = [
     "ValidityReport",
     "descent_directions",
     "extract_path",
-    "segment_cells",
     "validity",
 ]
 
@@ -166,43 +166,23 @@ class PathResult:
     fallback_from: int = -1
 
 
-def segment_cells(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Integer cells ``(row, col)`` that the segment from ``p`` to ``q`` passes through.
+def _interpolate(direction_p: np.ndarray, usable_p: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
+    """Bilinear direction at ``xy`` over the four cell centres around it, skipping blocked ones.
 
-    ``p`` and ``q`` are (2,) points in continuous cell coordinates; cell boundaries lie at
-    half-integers. Returns shape (k, 2), in order along the segment.
+    ``direction_p`` (2, rows + 2, cols + 2) and ``usable_p`` are padded by one blocked cell, so
+    that no corner of a point on the grid falls off it; points further out get ``None``.
     """
-    p = np.asarray(p, dtype=float)
-    q = np.asarray(q, dtype=float)
-    d = q - p
-    ts = [0.0, 1.0]
-    for axis in (0, 1):
-        if d[axis] != 0:
-            lo, hi = sorted((p[axis], q[axis]))
-            for k in np.arange(np.ceil(lo - 0.5), np.floor(hi - 0.5) + 1):
-                t = (k + 0.5 - p[axis]) / d[axis]
-                if 0.0 < t < 1.0:
-                    ts.append(t)
-    ts = np.unique(ts)
-    mid = p + np.outer((ts[:-1] + ts[1:]) / 2, d)
-    ij = np.floor(mid[:, ::-1] + 0.5).astype(np.int64)
-    keep = np.ones(len(ij), bool)
-    keep[1:] = np.any(ij[1:] != ij[:-1], axis=1)
-    return ij[keep]
-
-
-def _interpolate(direction: np.ndarray, usable: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
-    rows, cols = usable.shape
-    x0, y0 = int(np.floor(xy[0])), int(np.floor(xy[1]))
-    fx, fy = xy[0] - x0, xy[1] - y0
+    x0, y0 = int(np.floor(xy[0])) + 1, int(np.floor(xy[1])) + 1
+    if not (0 <= y0 < usable_p.shape[0] - 1 and 0 <= x0 < usable_p.shape[1] - 1):
+        return None
+    fx, fy = xy[0] + 1 - x0, xy[1] + 1 - y0
     acc = np.zeros(2)
     total = 0.0
     for dy, wy in ((0, 1 - fy), (1, fy)):
         for dx, wx in ((0, 1 - fx), (1, fx)):
-            i, j = y0 + dy, x0 + dx
             wgt = wx * wy
-            if wgt > 0 and 0 <= i < rows and 0 <= j < cols and usable[i, j]:
-                acc += wgt * direction[:, i, j]
+            if wgt > 0 and usable_p[y0 + dy, x0 + dx]:
+                acc += wgt * direction_p[:, y0 + dy, x0 + dx]
                 total += wgt
     norm = float(np.hypot(*acc))
     if total == 0 or norm < 1e-9 * total:
@@ -238,8 +218,8 @@ def extract_path(
     p = np.asarray(start_xy_cell, dtype=float).copy()
     if p.shape != (2,) or not np.isfinite(p).all():
         raise UnreachableError(f"start must be a finite (x, y) point, got {start_xy_cell}")
-    cell = (int(np.floor(p[1] + 0.5)), int(np.floor(p[0] + 0.5)))
-    if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
+    cell = tuple(int(v) for v in xy_cell_to_ij(p))
+    if not in_bounds(cell, field.shape):
         raise UnreachableError(f"start {tuple(p)} (cell {cell}) is off the {rows}x{cols} grid")
     if field.occupied[cell]:
         raise UnreachableError(f"start cell {cell} is an obstacle")
@@ -248,6 +228,8 @@ def extract_path(
     if directions is None:
         directions = descent_directions(field)
     usable = field.reachable
+    usable_p = np.pad(usable, 1)
+    direction_p = np.pad(directions, ((0, 0), (1, 1), (1, 1)))
     log_u = field.log_u
     h = settings.step_cell
     points = [p.copy()]
@@ -258,8 +240,7 @@ def extract_path(
 
     def free_segment(a, b):
         ij = segment_cells(a, b)
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols)
-        return bool(inside.all() and usable[ij[:, 0], ij[:, 1]].all())
+        return bool(in_bounds(ij, usable.shape).all() and usable[ij[:, 0], ij[:, 1]].all())
 
     def finish(points):
         # End at the goal cell's centre: the segment stays inside that (free) cell.
@@ -269,17 +250,17 @@ def extract_path(
     for _ in range(max_steps):
         if field.goal[cell]:
             return finish(points)
-        k1 = _interpolate(directions, usable, p)
+        k1 = _interpolate(direction_p, usable_p, p)
         if k1 is None:
             break
-        k2 = _interpolate(directions, usable, p + h * k1)
+        k2 = _interpolate(direction_p, usable_p, p + h * k1)
         step = h * (k1 + k2) / 2 if k2 is not None else h * k1
         q = p + step
         if not free_segment(p, q):
             break
         p = q
         points.append(p.copy())
-        cell = (int(np.floor(p[1] + 0.5)), int(np.floor(p[0] + 0.5)))
+        cell = tuple(int(v) for v in xy_cell_to_ij(p))
         if log_u[cell] > best:
             best, since_best = log_u[cell], 0
         else:
@@ -298,7 +279,6 @@ def extract_path(
 def discrete_chain(field: HarmonicField, start_ij: tuple[int, int]) -> list[tuple[int, int]]:
     """Cells from ``start_ij`` along strictly increasing u to a goal (or to where it stops)."""
     log_u = field.log_u
-    rows, cols = field.shape
     chain = [tuple(start_ij)]
     i, j = start_ij
     limit = int(field.reachable.sum()) + 1
@@ -308,7 +288,7 @@ def discrete_chain(field: HarmonicField, start_ij: tuple[int, int]) -> list[tupl
         best, best_ij = log_u[i, j], None
         for di, dj in NEIGHBOUR_OFFSETS_IJ:
             a, b = i + di, j + dj
-            if 0 <= a < rows and 0 <= b < cols and log_u[a, b] > best:
+            if in_bounds((a, b), field.shape) and log_u[a, b] > best:
                 best, best_ij = log_u[a, b], (a, b)
         if best_ij is None:
             break

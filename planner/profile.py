@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,10 +56,23 @@ class Profile:
     model: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
 
-    def params_for(self, shape: tuple[int, int], source: str = "profile") -> np.ndarray:
-        """The per-cell parameters, checked against a grid of ``shape``."""
-        if self.kind != "cells":
-            raise ProfileError(f"{source}: a '{self.kind}' profile has no per-cell parameters")
+    def params_for(
+        self, occupied: np.ndarray, goal: np.ndarray, resolution_m: float, source: str = "profile"
+    ) -> np.ndarray:
+        """The field parameters (3, rows, cols) this profile gives a C-space grid with its goals.
+
+        A ``cells`` profile is checked against the grid it was made for; a ``features`` profile
+        evaluates its model on any grid.
+        """
+        if self.kind == "features":
+            from hfnav.planner.transfer import FeatureModel
+
+            try:
+                model = FeatureModel.from_arrays(self.model)
+            except (KeyError, ValueError) as exc:
+                raise ProfileError(f"{source}: bad feature model ({exc})") from None
+            return model.params(occupied, resolution_m, goal)
+        shape = occupied.shape
         if tuple(shape) != tuple(self.shape):
             raise ProfileError(
                 f"{source}: profile was made for a {self.shape[0]}x{self.shape[1]} grid, "
@@ -70,7 +82,8 @@ class Profile:
 
 
 def save_profile(path: str | os.PathLike, profile: Profile) -> Path:
-    """Write atomically (temporary file, then rename)."""
+    """Write ``profile`` to ``path`` (a ``.npz``; the commands pass a temporary path of their
+    output set, renamed into place when all their outputs are complete)."""
     path = Path(path)
     arrays = {
         "format": np.array(FORMAT),
@@ -85,15 +98,8 @@ def save_profile(path: str | os.PathLike, profile: Profile) -> Path:
         arrays["params"] = np.asarray(profile.params, dtype=float)
     for key, value in profile.model.items():
         arrays[f"model_{key}"] = np.asarray(value)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
     return path
 
 

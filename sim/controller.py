@@ -24,8 +24,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-__all__ = ["ControllerSettings", "PathTracker"]
+__all__ = ["ControllerSettings", "PathTracker", "footprint_offsets_m", "obstacle_clearance"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,41 @@ class ControllerSettings:
             raise ValueError("need 0 <= full_speed_heading_rad < stop_heading_rad")
         if not 0 <= self.min_speed_fraction <= 1:
             raise ValueError("min_speed_fraction must be in [0, 1]")
+
+
+def obstacle_clearance(grid, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """A function: world points (n, 2) -> exact distance (n,) to the nearest occupied cell's square.
+
+    The four nearest occupied cell centres are looked up in a k-d tree and the distance to each
+    one's square is computed exactly (the nearest square is always among them on a grid).
+    """
+    occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
+    cells = np.argwhere(occ) - (1 if border else 0)
+    if len(cells) == 0:
+        return lambda pts: np.full(len(pts), np.inf)
+    centres = grid.ij_to_xy_m(cells)
+    tree = cKDTree(centres)
+    half = 0.5 * grid.resolution_m
+    k = min(4, len(centres))
+
+    def clearance(points_xy_m: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points_xy_m, float).reshape(-1, 2)
+        _, idx = tree.query(pts, k=k)
+        idx = idx.reshape(len(pts), k)
+        d = np.abs(centres[idx] - pts[:, None, :]) - half
+        box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0))
+        return box.min(axis=1)
+
+    return clearance
+
+
+def footprint_offsets_m(length_m: float, width_m: float, n: int = 5) -> np.ndarray:
+    """Points (k, 2) on the outline of a ``length_m`` x ``width_m`` rectangle centred on the
+    chair's axle midpoint, in the chair frame (x forward, y left), ``n`` per side."""
+    xs = np.linspace(-length_m / 2, length_m / 2, n)
+    ys = np.linspace(-width_m / 2, width_m / 2, n)
+    pts = [(x, y) for x in xs for y in (ys[0], ys[-1])] + [(x, y) for x in (xs[0], xs[-1]) for y in ys[1:-1]]
+    return np.array(pts)
 
 
 def _wrap(a: float) -> float:
@@ -119,6 +155,12 @@ class PathTracker:
         k = int(np.argmin(dist))
         s = self.arclength[lo + k] + f[k] * (self.arclength[lo + k + 1] - self.arclength[lo + k])
         return float(s), float(dist[k]), lo + k
+
+    @property
+    def progress_fraction(self) -> float:
+        """Share (0 to 1) of the path's length up to the present progress point."""
+        total = float(self.arclength[-1])
+        return float(self.arclength[self.index]) / total if total > 0 else 1.0
 
     def deviation_m(self, xy_m: np.ndarray) -> float:
         """Distance from ``xy_m`` to the path near the current progress point."""

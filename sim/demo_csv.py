@@ -131,20 +131,12 @@ def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
 
 
 class DemoWriter:
-    """Writes a demonstration tick by tick, flushed every row, so a killed recording loads.
+    """Writes a demonstration tick by tick, flushed every row, so a killed recording loads up to
+    its last tick. (``hfnav teleop`` gives it the temporary path of its output set.)"""
 
-    Refuses to overwrite an existing file unless ``force``.
-    """
-
-    def __init__(self, path: str | os.PathLike, header: dict, *, force: bool = False):
+    def __init__(self, path: str | os.PathLike, header: dict):
         self.path = Path(path)
-        if self.path.exists() and not force:
-            raise FileExistsError(f"{self.path}: exists; pass --force to overwrite")
-        mode = "w" if force else "x"
-        try:
-            self.fh = open(self.path, mode, buffering=1)
-        except FileExistsError:
-            raise FileExistsError(f"{self.path}: exists; pass --force to overwrite") from None
+        self.fh = open(self.path, "w", buffering=1)
         self.fh.write("# hfnav demonstration\n")
         for key, value in header.items():
             self.fh.write(f"# {key}: {value}\n")

@@ -17,15 +17,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from hfnav.planner.field import HarmonicField
 from hfnav.planner.metrics import hausdorff, mean_deviation
 from hfnav.planner.policy import descent_directions, extract_path
-from hfnav.sim.chair import Chair
-from hfnav.sim.controller import PathTracker
+from hfnav.sim.controller import PathTracker, footprint_offsets_m, obstacle_clearance
+from hfnav.sim.drive import ChairLoop, LoopSettings
 from hfnav.sim.planning import PlanningProblem
-from hfnav.sim.world import PHYSICS_DT_S, World
+from hfnav.sim.world import World
 
 __all__ = ["EpisodeResult", "plan_path_xy_m", "random_starts", "run_episode"]
 
@@ -101,39 +100,6 @@ def plan_path_xy_m(problem: PlanningProblem, hfield: HarmonicField, xy_m, direct
     return path
 
 
-def obstacle_clearance(grid, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
-    """A function: world points (n, 2) -> exact distance (n,) to the nearest occupied cell's square.
-
-    The four nearest occupied cell centres are looked up in a k-d tree and the distance to each
-    one's square is computed exactly (the nearest square is always among them on a grid).
-    """
-    occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
-    cells = np.argwhere(occ) - (1 if border else 0)
-    if len(cells) == 0:
-        return lambda pts: np.full(len(pts), np.inf)
-    centres = grid.ij_to_xy_m(cells)
-    tree = cKDTree(centres)
-    half = 0.5 * grid.resolution_m
-    k = min(4, len(centres))
-
-    def clearance(points_xy_m: np.ndarray) -> np.ndarray:
-        pts = np.asarray(points_xy_m, float).reshape(-1, 2)
-        _, idx = tree.query(pts, k=k)
-        idx = idx.reshape(len(pts), k)
-        d = np.abs(centres[idx] - pts[:, None, :]) - half
-        box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0))
-        return box.min(axis=1)
-
-    return clearance
-
-
-def _footprint_offsets(length_m: float, width_m: float, n: int = 5) -> np.ndarray:
-    xs = np.linspace(-length_m / 2, length_m / 2, n)
-    ys = np.linspace(-width_m / 2, width_m / 2, n)
-    pts = [(x, y) for x in xs for y in (ys[0], ys[-1])] + [(x, y) for x in (xs[0], xs[-1]) for y in ys[1:-1]]
-    return np.array(pts)
-
-
 def run_episode(
     problem: PlanningProblem,
     hfield: HarmonicField,
@@ -149,6 +115,7 @@ def run_episode(
 
     ``planner`` (world xy (2,) -> path (n, 2) in metres) replaces the field's path extraction,
     so that other planners (the MaxEnt IRL baseline) are driven by the same chair and tracker.
+    ``progress`` is called with the share (0 to 1) of the planned path covered so far.
     """
     sc = problem.scenario
     params, ctl = sc.chair, sc.controller
@@ -161,29 +128,25 @@ def run_episode(
         def planner(xy):
             return plan_path_xy_m(problem, hfield, xy, directions)
 
-    footprint = _footprint_offsets(params.length_m, params.width_m)
+    footprint = footprint_offsets_m(params.length_m, params.width_m)
     clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only)
-    steps_per_tick = max(1, int(round(1.0 / (ctl.control_rate_hz * PHYSICS_DT_S))))
-    dt_tick = steps_per_tick * PHYSICS_DT_S
+    loop_settings = LoopSettings(control_rate_hz=ctl.control_rate_hz)
     trace = {k: [] for k in TRACE_KEYS}
     plans, events = [], []
     with World(sc) as world:
-        chair = Chair(world.client, params, start_xy_m, start_yaw_rad)
-        for _ in range(48):  # settle onto the wheels with the motors holding still
-            chair.apply(PHYSICS_DT_S)
-            world.step()
+        loop = ChairLoop(world, params, start_xy_m, start_yaw_rad, loop_settings)
         path = planner(start_xy_m)
         plans.append((0, path))
         tracker = PathTracker(
             path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m,
             accel_limits=(params.max_accel_mps2, params.max_yaw_accel_radps2),
         )  # fmt: skip
-        n_ticks = int(math.ceil(sc.task.timeout_s / dt_tick))
+        n_ticks = int(math.ceil(sc.task.timeout_s / loop.dt_s))
         reason, collisions = "timeout", 0
         progress_ref = (start_xy_m.copy(), 0.0)
         for tick in range(n_ticks):
-            t_s = tick * dt_tick
-            st = chair.state()
+            t_s = loop.t_s
+            st = loop.state()
             c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
             pts = st.xy_m + footprint @ np.array([[c, s], [-s, c]])
             clearance = max(float(clearance_at(pts).min()), 0.0)
@@ -195,16 +158,12 @@ def run_episode(
                 except ValueError:
                     pass  # off the reachable set for a moment: keep the old path
             v_cmd, w_cmd = tracker.command(
-                st.xy_m,
-                st.yaw_rad,
-                clearance,
-                clearance_at if ctl.footprint_check else None,
-                footprint,
-                current=tuple(chair.command),
-            )
+                st.xy_m, st.yaw_rad, clearance, clearance_at if ctl.footprint_check else None, footprint,
+                current=loop.command,
+            )  # fmt: skip
             row = (
                 t_s, st.xy_m[0], st.xy_m[1], st.yaw_rad, st.odom_xy_m[0], st.odom_xy_m[1], st.odom_yaw_rad,
-                v_cmd, w_cmd, st.v_mps, st.omega_radps, *chair.wheel_command_radps, *st.wheel_radps,
+                v_cmd, w_cmd, st.v_mps, st.omega_radps, *loop.wheel_command_radps, *st.wheel_radps,
                 clearance, st.tilt_rad,
             )  # fmt: skip
             for k, v in zip(TRACE_KEYS, row, strict=True):
@@ -212,27 +171,25 @@ def run_episode(
             if tracker.stopped and abs(st.v_mps) < 0.02 and abs(st.omega_radps) < 0.05:
                 reason = "goal"
                 break
-            touching = world.contacts(chair.body)
+            touching = loop.touching()
             if touching:
                 collisions += 1
                 events.append((t_s, touching[0]))
                 reason = "collision"
                 break
-            if st.tilt_rad > 0.35:
+            if loop.tipped(st):
                 reason = "tipped"
                 break
-            for _ in range(steps_per_tick):
-                chair.limit(v_cmd, w_cmd, PHYSICS_DT_S)
-                chair.apply(PHYSICS_DT_S)
-                world.step()
-                chair.update_odometry(PHYSICS_DT_S)
+            loop.tick(v_cmd, w_cmd)
             if t_s - progress_ref[1] >= ctl.stuck_time_s:
                 if np.hypot(*(st.xy_m - progress_ref[0])) < 0.1 and not tracker.stopped:
                     reason = "stuck"
                     break
                 progress_ref = (st.xy_m.copy(), t_s)
             if progress is not None and tick % 30 == 0:
-                progress(t_s)
+                progress(tracker.progress_fraction)
+    if progress is not None:
+        progress(1.0)
     arrays = {k: np.array(v) for k, v in trace.items()}
     xy = np.column_stack([arrays["x_m"], arrays["y_m"]])
     length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0

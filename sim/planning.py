@@ -1,27 +1,23 @@
-"""From a scenario to a planning problem: the measured grid, its C-space, goals, start, demos.
+"""From a scenario to a planning problem: the measured grid, its C-space, goals and start.
 
-This is where a scenario's metric task meets the planner's cells. Every check that can fail
-on a user's input (a start inside a wall, a goal off the map, an unreachable goal, a
-demonstration through an obstacle) raises :class:`TaskError` with the scenario's file name.
+:func:`build_problem` is the one place where a scenario's metric task meets the planner's
+cells. It takes the resolution and the inflation radius explicitly (defaults: the scenario's)
+and records what it used on the :class:`PlanningProblem`. Every check that can fail on a user's
+input (a start inside a wall, a goal off the map, an unreachable goal) raises
+:class:`TaskError` with the scenario's file name.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from hfnav.planner.demos import DemoError, SupervisionSettings, supervision_from_demos
 from hfnav.planner.field import goal_connected
 from hfnav.planner.grid import OccupancyGrid
-from hfnav.planner.learn import LearnResult, LearnSettings, learn
-from hfnav.planner.paper_baseline import learn_paper
-from hfnav.planner.policy import segment_cells
-from hfnav.sim.demo_csv import DemoRecording, read_demo_csv
 from hfnav.sim.scenario import Scenario
 
-__all__ = ["PlanningProblem", "TaskError", "learn_problem", "load_demos", "problem_for"]
+__all__ = ["PlanningProblem", "TaskError", "build_problem", "inflation_radius_m"]
 
 
 class TaskError(ValueError):
@@ -35,14 +31,18 @@ class PlanningProblem:
     Attributes
     ----------
     scenario : Scenario
+        As loaded, with ``[grid] resolution_m`` set to the resolution used.
     grid : OccupancyGrid
         As measured (ray cast) or given (grid-only).
     cspace : OccupancyGrid
-        ``grid`` inflated by the chair's radius (grid-only scenarios are C-space already).
+        ``grid`` inflated by ``inflation_m``.
     goal : ndarray of bool, shape (rows, cols)
     goal_xy_m : ndarray, shape (g, 2)
+        Centres of the goal cells, world metres.
     start_xy_m : ndarray (2,) or None
     start_yaw_rad : float
+    inflation_m : float
+        The C-space inflation radius used, metres.
     """
 
     scenario: Scenario
@@ -52,6 +52,11 @@ class PlanningProblem:
     goal_xy_m: np.ndarray
     start_xy_m: np.ndarray | None
     start_yaw_rad: float
+    inflation_m: float
+
+    @property
+    def resolution_m(self) -> float:
+        return self.grid.resolution_m
 
     @property
     def reachable(self) -> np.ndarray:
@@ -60,8 +65,11 @@ class PlanningProblem:
     def check_start(self, xy_m, what: str = "start") -> tuple[int, int]:
         """The cell of ``xy_m``; raises TaskError if it is off the map, blocked or unreachable."""
         where = self.scenario.path
-        ij = self.cspace.xy_m_to_ij(np.asarray(xy_m, float))
-        x, y = (float(v) for v in xy_m)
+        xy = np.asarray(xy_m, float)
+        x, y = (float(v) for v in xy)
+        if not np.isfinite(xy).all():
+            raise TaskError(f"{where}: {what} must be finite, got ({x}, {y})")
+        ij = self.cspace.xy_m_to_ij(xy)
         if not self.cspace.contains_ij(ij):
             raise TaskError(f"{where}: {what} ({x:.2f}, {y:.2f}) m is off the map")
         i, j = int(ij[0]), int(ij[1])
@@ -73,20 +81,62 @@ class PlanningProblem:
             raise TaskError(f"{where}: the goal is unreachable from the {what} ({x:.2f}, {y:.2f}) m")
         return i, j
 
+    def distance_to_goal_m(self, xy_m) -> float:
+        """Metres from ``xy_m`` (2,) to the nearest goal cell's centre."""
+        return float(np.hypot(*(self.goal_xy_m - np.asarray(xy_m, float)).T).min())
 
-def problem_for(scenario: Scenario, world=None) -> PlanningProblem:
-    """Build the planning problem; ``world`` (a :class:`sim.world.World`) is needed for scenes."""
+
+def inflation_radius_m(scenario: Scenario) -> float:
+    """The C-space inflation radius a scenario asks for: ``[grid] inflate_m`` when given, else
+    the chair's half width plus its margin for scenes, and 0 for grid-only scenarios (whose
+    cells are C-space already)."""
+    if scenario.grid.inflate_m is not None:
+        return scenario.grid.inflate_m
+    return 0.0 if scenario.grid_only else scenario.chair.inflation_radius_m
+
+
+def build_problem(
+    scenario: Scenario,
+    *,
+    resolution_m: float | None = None,
+    inflate_m: float | None = None,
+    world=None,
+) -> PlanningProblem:
+    """Build the planning problem of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    resolution_m : float, optional
+        Cell size of the ray-cast grid (default: ``[grid] resolution_m``). Grid-only scenarios
+        fix their own.
+    inflate_m : float, optional
+        C-space inflation radius (default: :func:`inflation_radius_m`).
+    world : sim.world.World, optional
+        An open world of this scenario to ray-cast in; one is built (and closed) when omitted.
+    """
     where = scenario.path
+    if resolution_m is not None and resolution_m != scenario.grid.resolution_m:
+        if scenario.grid_only:
+            raise TaskError(f"{where}: a grid-only scenario's cells fix its resolution")
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise TaskError(f"{where}: resolution must be a positive number of metres, got {resolution_m}")
+        scenario = replace(scenario, grid=replace(scenario.grid, resolution_m=float(resolution_m)))
+    inflation = inflation_radius_m(scenario) if inflate_m is None else float(inflate_m)
+    if not (np.isfinite(inflation) and inflation >= 0):
+        raise TaskError(f"{where}: the inflation radius must be >= 0 metres, got {inflation}")
     if scenario.grid_only:
         grid, goal = scenario.cell_grid()
-        inflate = scenario.grid.inflate_m or 0.0
     else:
         if world is None:
-            raise ValueError("a scene scenario needs a World to ray-cast its grid")
-        grid = world.ray_cast_occupancy()
+            from hfnav.sim.world import World
+
+            with World(scenario) as w:
+                grid = w.ray_cast_occupancy(scenario.grid)
+        else:
+            grid = world.ray_cast_occupancy(scenario.grid)
         goal = np.zeros(grid.shape, bool)
-        inflate = scenario.grid.inflate_m if scenario.grid.inflate_m is not None else scenario.chair.inflation_radius_m
-    cspace = grid.inflate(inflate)
+    cspace = grid.inflate(inflation)
     for k, gxy in enumerate(scenario.task.goal_xy_m):
         ij = grid.xy_m_to_ij(np.asarray(gxy))
         label = f"goal {k + 1} ({gxy[0]:.2f}, {gxy[1]:.2f}) m"
@@ -100,71 +150,9 @@ def problem_for(scenario: Scenario, world=None) -> PlanningProblem:
     if not goal.any():
         raise TaskError(f"{where}: no goal: give [task] goal_xy_m (or G cells in [grid] cells)")
     goal_xy = grid.ij_to_xy_m(np.argwhere(goal))
-    start = np.asarray(scenario.task.start_xy_m, float) if scenario.task.start_xy_m is not None else None
-    problem = PlanningProblem(scenario, grid, cspace, goal, goal_xy, start, scenario.task.start_yaw_rad)
+    task = scenario.task
+    start = np.asarray(task.start_xy_m, float) if task.start_xy_m is not None else None
+    problem = PlanningProblem(scenario, grid, cspace, goal, goal_xy, start, task.start_yaw_rad, inflation)
     if start is not None:
         problem.check_start(start)
     return problem
-
-
-def load_demos(problem: PlanningProblem, role: str = "train") -> list[tuple[np.ndarray, DemoRecording | None]]:
-    """Demonstrations of ``role`` as cell-coordinate polylines, each with its recording (or None).
-
-    A recorded demonstration must not pass through an obstacle of the measured grid; it may
-    graze the inflated margin, as real driving does.
-    """
-    sc = problem.scenario
-    out = []
-    for k, d in enumerate(sc.demos):
-        if d.role != role:
-            continue
-        if d.cells_rc is not None:
-            xy_cell = np.array([[c, r] for r, c in d.cells_rc], float)
-            rec = None
-            label = f"demos[{k}]"
-        else:
-            rec = read_demo_csv(d.file)
-            xy_cell = problem.grid.xy_m_to_xy_cell(rec.path_xy_m())
-            label = str(d.file)
-        rows, cols = problem.grid.shape
-        for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
-            ij = segment_cells(a, b)
-            inside = (ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols)
-            if not inside.all():
-                raise TaskError(f"{label}: the demonstration leaves the map of {sc.path}")
-            blocked = problem.grid.occupied[ij[:, 0], ij[:, 1]]
-            if blocked.any():
-                xy = problem.grid.ij_to_xy_m(ij[blocked][0])
-                raise TaskError(
-                    f"{label}: the demonstration passes through an obstacle at ({xy[0]:.2f}, {xy[1]:.2f}) m"
-                )
-        out.append((xy_cell, rec))
-    return out
-
-
-def learn_problem(
-    problem: PlanningProblem,
-    demos_xy_cell: list[np.ndarray],
-    *,
-    method: str | None = None,
-    supervision: SupervisionSettings | None = None,
-    settings: LearnSettings | None = None,
-    progress: Callable[[int, float], None] | None = None,
-) -> LearnResult:
-    """Learn per-cell parameters on the problem's C-space from demonstrations."""
-    spec = problem.scenario.learn
-    method = method or spec.method
-    supervision = supervision or spec.supervision
-    settings = settings or spec.settings
-    occ = problem.cspace.occupied
-    try:
-        sup = supervision_from_demos(
-            demos_xy_cell, occ, problem.goal, supervision, allow_blocked=not problem.scenario.grid_only
-        )
-    except DemoError as exc:
-        raise TaskError(f"{problem.scenario.path}: {exc}") from None
-    if method == "paper":
-        if settings.optimizer != "gd":
-            settings = LearnSettings(**{**settings.__dict__, "optimizer": "gd"})
-        return learn_paper(occ, problem.goal, sup, settings, progress=progress)
-    return learn(occ, problem.goal, sup, settings, progress=progress)

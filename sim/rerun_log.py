@@ -1,21 +1,23 @@
 """The one module that talks to Rerun. Everything else returns data; this logs it.
 
-A :class:`RunLog` wraps one explicit ``rerun.RecordingStream`` saved to an ``.rrd`` file
-(written under a temporary name and renamed when closed, so a crash leaves no partial file
-behind). Entity paths:
+A :class:`RunLog` wraps one explicit ``rerun.RecordingStream`` saved to an ``.rrd`` file. It is
+a context manager: leaving the block normally flushes and closes the file, leaving it by an
+exception drops the file. (The commands give it a temporary path of their output set, so a
+recording appears only together with the rest of a command's outputs.) Entity paths:
 
-``world/map/occupancy``, ``world/map/cspace``      static images at metric scale
-``world/fields/<label>/potential``                  colour-mapped ``log10 u`` image
-``world/fields/<label>/descent``                    subsampled descent arrows
+``world/map/occupancy``, ``world/map/cspace``       static images at metric scale
+``world/fields/<label>/potential``                   colour-mapped ``log10 u`` image
+``world/arrows/<label>``                             subsampled descent arrows
 ``world/demos/<k>``                                  demonstration line strips
 ``world/plans/<label>``                              paths extracted from the fields
 ``world/scene/boxes``                                walls and furniture (3D boxes)
-``world/chair/<label>``                              chair pose on ``sim_time`` (body, wheels)
+``world/chair/<label>``                              chair pose on ``sim_time``
+``world/chair/<label>/{body,wheels}``                the chair's shape (static, in its frame)
 ``world/trajectory/<label>``                         driven path so far
+``world/learning/<name>/angle_error_rad``            per-cell final angle errors (2D points)
 ``control/<label>/<signal>``                         time series on ``sim_time``
 ``events/<label>/collision``                         collision events
 ``learning/<name>/{error,mean_angle_rad,max_angle_rad}``  learning curve on ``iteration``
-``learning/<name>/angle_error_rad``                  per-cell final angle errors (2D points)
 
 Images are placed so that one pixel is one cell and world metres are the 2D views' units:
 the 2D scene is in metres (x right, y up) with the image transformed by its origin and
@@ -67,13 +69,12 @@ class RunLog:
         live_url: str | None = None,
     ):
         self.path = Path(path)
-        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
         self.rec = rr.RecordingStream(application_id, recording_id=recording_name)
         if live_url:
             # Stream to a running viewer (``rerun``) while also writing the file.
-            self.rec.set_sinks(rr.FileSink(str(self._tmp)), rr.GrpcSink(live_url))
+            self.rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(live_url))
         else:
-            self.rec.save(str(self._tmp))
+            self.rec.save(str(self.path))
         self.rec.send_recording_name(recording_name)
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.closed = False
@@ -316,12 +317,20 @@ class RunLog:
         )
         self.rec.send_blueprint(bp)
 
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
     def close(self) -> Path:
-        """Flush, close and move the file into place."""
+        """Flush and close the file."""
         if not self.closed:
             self.rec.flush()
             self.rec.disconnect()
-            os.replace(self._tmp, self.path)
             self.closed = True
         return self.path
 
@@ -331,5 +340,5 @@ class RunLog:
             try:
                 self.rec.disconnect()
             finally:
-                self._tmp.unlink(missing_ok=True)
+                self.path.unlink(missing_ok=True)
                 self.closed = True

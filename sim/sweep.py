@@ -27,21 +27,16 @@ class SweepTask:
 
 @lru_cache(maxsize=8)
 def _problem(scenario_path: str):
-    from hfnav.sim.planning import problem_for
+    from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
-    from hfnav.sim.world import World
 
-    sc = load_scenario(scenario_path)
-    if sc.grid_only:
-        return problem_for(sc)
-    with World(sc) as world:
-        return problem_for(sc, world)
+    return build_problem(load_scenario(scenario_path))
 
 
 @lru_cache(maxsize=16)
 def _field(scenario_path: str, kind: str):
     from hfnav.planner.field import solve_field
-    from hfnav.sim.planning import learn_problem, load_demos
+    from hfnav.sim.learning import learn_cells, load_demos
 
     problem = _problem(scenario_path)
     params = None
@@ -49,7 +44,7 @@ def _field(scenario_path: str, kind: str):
         demos = load_demos(problem)
         if not demos:
             raise ValueError(f"{scenario_path}: no demonstrations to learn the 'learned' field from")
-        params = learn_problem(problem, [d[0] for d in demos]).params
+        params = learn_cells(problem, demos).params
     return solve_field(problem.cspace.occupied, problem.goal, params)
 
 

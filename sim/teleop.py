@@ -293,41 +293,43 @@ def teleop(
 ) -> TeleopResult:
     """Drive the chair from ``source`` and write every control tick to ``writer``.
 
-    The physics, limits and control rate are those of autonomous episodes.
+    The physics, limits and control rate are those of autonomous episodes (one
+    :class:`~hfnav.sim.drive.ChairLoop`).
     """
-    from hfnav.sim.chair import Chair
-    from hfnav.sim.world import PHYSICS_DT_S
+    from hfnav.sim.drive import ChairLoop, LoopSettings
 
-    params, ctl = scenario.chair, scenario.controller
-    chair = Chair(world.client, params, start_xy_m, start_yaw_rad)
-    for _ in range(48):
-        chair.apply(PHYSICS_DT_S)
-        world.step()
-    steps = max(1, int(round(1.0 / (ctl.control_rate_hz * PHYSICS_DT_S))))
-    dt = steps * PHYSICS_DT_S
+    loop = ChairLoop(
+        world, scenario.chair, start_xy_m, start_yaw_rad,
+        LoopSettings(control_rate_hz=scenario.controller.control_rate_hz),
+    )  # fmt: skip
     goals = np.array(scenario.task.goal_xy_m, float).reshape(-1, 2)
     collisions, touching_before = 0, False
     reason, tick = "duration", 0
     wall0 = time.perf_counter()
-    n_ticks = int(math.ceil(max_duration_s / dt))
+    n_ticks = int(math.ceil(max_duration_s / loop.dt_s))
     for tick in range(n_ticks + 1):
-        t_s = tick * dt
+        t_s = loop.t_s
         latch = source.poll(t_s)
-        st = chair.state()
-        touching = bool(world.contacts(chair.body))
+        st = loop.state()
+        touching = bool(loop.touching())
         if touching and not touching_before:
             collisions += 1
             if log is not None:
                 log.log_event("teleop", t_s, f"collision {collisions}")
         touching_before = touching
+        v_cmd, omega_cmd = loop.command
         writer.write(
             t_s=t_s, x_m=st.xy_m[0], y_m=st.xy_m[1], yaw_rad=st.yaw_rad, v_mps=st.v_mps,
-            omega_radps=st.omega_radps, v_cmd_mps=chair.command[0], omega_cmd_radps=chair.command[1],
-            collisions=collisions,
+            omega_radps=st.omega_radps, v_cmd_mps=v_cmd, omega_cmd_radps=omega_cmd, collisions=collisions,
         )  # fmt: skip
         if log is not None:
-            log.log_pose("teleop", t_s, st.xy_m, st.yaw_rad, {"v_mps": st.v_mps, "omega_radps": st.omega_radps,
-                                                              "v_cmd_mps": chair.command[0], "omega_cmd_radps": chair.command[1]})  # fmt: skip
+            signals = {
+                "v_mps": st.v_mps,
+                "omega_radps": st.omega_radps,
+                "v_cmd_mps": v_cmd,
+                "omega_cmd_radps": omega_cmd,
+            }
+            log.log_pose("teleop", t_s, st.xy_m, st.yaw_rad, signals)
         if status is not None:
             status(t_s, st, latch, collisions)
         if latch.quit:
@@ -338,15 +340,11 @@ def teleop(
             break
         if tick == n_ticks:
             break
-        for _ in range(steps):
-            chair.limit(latch.v_mps, latch.omega_radps, PHYSICS_DT_S)
-            chair.apply(PHYSICS_DT_S)
-            world.step()
-            chair.update_odometry(PHYSICS_DT_S)
+        loop.tick(latch.v_mps, latch.omega_radps)
         if source.realtime:
-            delay = wall0 + (tick + 1) * dt - time.perf_counter()
+            delay = wall0 + (tick + 1) * loop.dt_s - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-    st = chair.state()
+    st = loop.state()
     reached = bool(len(goals) and np.hypot(*(goals - st.xy_m).T).min() <= scenario.task.goal_radius_m)
-    return TeleopResult(tick + 1, tick * dt, collisions, reached, reason)
+    return TeleopResult(tick + 1, tick * loop.dt_s, collisions, reached, reason)

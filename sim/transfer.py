@@ -45,26 +45,18 @@ def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
     ]
 
 
-def _problem(scenario_path: Path):
-    from hfnav.sim.planning import problem_for
-    from hfnav.sim.scenario import load_scenario
-    from hfnav.sim.world import World
-
-    sc = load_scenario(scenario_path)
-    with World(sc) as world:
-        return problem_for(sc, world)
-
-
 def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), say=lambda s: None) -> list[dict]:
     from hfnav.sim.episode import run_episode
-    from hfnav.sim.planning import load_demos
+    from hfnav.sim.learning import load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
 
-    a, b = _problem(pair.train), _problem(pair.test)
-    train = [d[0] for d in load_demos(a, "train")]
+    a, b = build_problem(load_scenario(pair.train)), build_problem(load_scenario(pair.test))
+    train = [d.xy_cell for d in load_demos(a, "train")]
     held = load_demos(b, "heldout")
     if not train or not held:
         raise ValueError(f"pair {pair.name}: needs train demos in {pair.train} and a held-out demo in {pair.test}")
-    _, rec = held[0]
+    rec = held[0].recording
     start_xy, start_yaw, demo_xy = rec.xy_m[0], float(rec.yaw_rad[0]), rec.xy_m
     rows = []
     for method in methods:

@@ -19,7 +19,7 @@ import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid, load_ros_map
 from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP
-from hfnav.sim.scenario import Scenario
+from hfnav.sim.scenario import GridSpec, Scenario
 
 __all__ = ["RAY_BATCH", "SceneBox", "World", "merge_rectangles"]
 
@@ -189,15 +189,17 @@ class World:
             raise ValueError("the scene has no obstacles to measure")
         return lo, hi
 
-    def grid_frame(self) -> tuple[tuple[float, float], tuple[int, int], float]:
-        """Origin, (rows, cols) and resolution of the planning grid for this scenario."""
+    def grid_frame(self, spec: GridSpec | None = None) -> tuple[tuple[float, float], tuple[int, int], float]:
+        """Origin, (rows, cols) and resolution of the planning grid for ``spec`` (default: the
+        scenario's ``[grid]``)."""
         sc = self.scenario
+        spec = spec or sc.grid
         if sc.grid_only:
             grid, _ = sc.cell_grid()
             return grid.origin_xy_m, grid.shape, grid.resolution_m
-        res = sc.grid.resolution_m
-        if sc.grid.bounds_xy_m is not None:
-            (x0, y0), (x1, y1) = sc.grid.bounds_xy_m
+        res = spec.resolution_m
+        if spec.bounds_xy_m is not None:
+            (x0, y0), (x1, y1) = spec.bounds_xy_m
         elif sc.scene.map is not None and not (sc.scene.walls or sc.scene.boxes or sc.scene.models):
             m = load_ros_map(sc.scene.map)
             if abs(m.resolution_m - res) < 1e-12:
@@ -211,10 +213,12 @@ class World:
         rows = int(math.ceil((y1 - y0) / res - 1e-9))
         return (float(x0), float(y0)), (rows, cols), res
 
-    def ray_cast_occupancy(self) -> OccupancyGrid:
-        """Measure the occupancy grid: one vertical ray per cell centre, chair masked out."""
+    def ray_cast_occupancy(self, spec: GridSpec | None = None) -> OccupancyGrid:
+        """Measure the occupancy grid of ``spec`` (default: the scenario's ``[grid]``): one
+        vertical ray per cell centre, chair masked out."""
         pb = self.pb
-        origin, (rows, cols), res = self.grid_frame()
+        spec = spec or self.scenario.grid
+        origin, (rows, cols), res = self.grid_frame(spec)
         template = OccupancyGrid(np.zeros((rows, cols), bool), res, origin)
         ij = np.stack(np.indices((rows, cols)), axis=-1).reshape(-1, 2)
         xy = template.ij_to_xy_m(ij)
@@ -222,7 +226,7 @@ class World:
             top = float(self.static_aabb()[1][2]) + 1.0
         except ValueError:
             top = 2.0
-        floor = self.scenario.grid.floor_threshold_m
+        floor = spec.floor_threshold_m
         src = np.column_stack([xy, np.full(len(xy), top)])
         dst = np.column_stack([xy, np.full(len(xy), floor)])
         hit = np.zeros(len(xy), bool)

@@ -2,326 +2,62 @@
 
 Sections (JSON keys): ``machine``, ``learner`` (the paper's four experiments, both methods),
 ``learner_scale`` (indoor grids of about 50^2 to 200^2 cells), ``solver`` (synthetic and epic
-maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller
-time per tick, random-start reach rates) and ``transfer`` (when the transfer pairs exist).
-Timings are medians: of 5 runs on maps up to 20,000 cells, of 3 for direct solves under 15 s,
-one run otherwise (SOR runs to its budget); ratios compare methods from this run.
+maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller time
+per tick, random-start reach rates) and ``transfer``. Timings are medians: of 5 runs on maps up
+to 20,000 cells, of 3 for direct solves under 15 s, one run otherwise (SOR runs to its budget);
+ratios compare methods from this run. Every random choice (synthetic maps, random starts) comes
+from ``--seed``: section ``k`` draws from ``numpy.random.default_rng([seed, k])``.
 """
 
 from __future__ import annotations
 
-import os
-import platform
-import statistics
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
-from hfnav.planner.field import SorSettings, solve_field
-from hfnav.planner.grid import load_epic_png
-from hfnav.planner.learn import LearnSettings, learn
-from hfnav.planner.metrics import hausdorff
-from hfnav.planner.paper_baseline import learn_paper
-from hfnav.planner.policy import extract_path, validity
-
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
-EPIC_DIR = SCENARIOS / "maps" / "epic"
-EXPERIMENTS = ("wall", "hallway", "circle", "five_goals")
-INDOOR = ("apartment", "office", "lounge", "gallery")
+from hfnav.tools import bench_sections as sections
+from hfnav.tools.common import seed
+from hfnav.tools.output import OutputSet, write_json
 
 
-def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import scipy
-
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "date": time.strftime("%Y-%m-%d"),
-    }
+def add_parser(sub, **kw) -> None:
+    p = sub.add_parser(
+        "bench", help="measure speed and quality side by side; write JSON and Markdown tables", description=__doc__,
+        **kw,
+    )  # fmt: skip
+    p.add_argument("--quick", action="store_true", help="a smoke run of about two minutes")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.json", help="results; FILE.md gets the tables")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the synthetic maps and random starts")
+    p.add_argument("--force", action="store_true", help="overwrite existing FILE.json and FILE.md")
 
 
-def _median_time(fn, repeats: int, *, repeat_below_s: float = 0.0) -> tuple[float, object]:
-    """Median wall time of ``repeats`` calls; a single call shorter than ``repeat_below_s``
-    is repeated to three, so that one cold start or one busy moment does not make the figure."""
-    times, out = [], None
-    while len(times) < repeats or (len(times) < 3 and max(times) < repeat_below_s):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+def main(args) -> int:
+    with OutputSet(force=args.force) as outputs:
+        out, md = outputs.add(args.out), outputs.add(args.out.with_suffix(".md"))
+        result = run_bench(args.quick, args.seed, say=lambda msg: print(msg, flush=True))
+        write_json(out, result)
+        text = markdown(result)
+        md.write_text(text)
+    print(text)
+    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    return 0
 
 
-def _experiment(name):
-    from hfnav.sim.scenario import load_scenario
+def run_bench(quick: bool, seed: int = 0, say=print) -> dict:
+    """Every section, in order; section ``k`` draws its random choices from ``default_rng([seed, k])``."""
+    from hfnav.sim.transfer import bench_transfer
 
-    sc = load_scenario(SCENARIOS / f"paper_{name}.toml")
-    grid, goal = sc.cell_grid()
-    demo = np.array([[c, r] for r, c in sc.demos[0].cells_rc], float)
-    return grid.occupied, goal, demo
-
-
-def bench_learner(quick: bool, say) -> list[dict]:
-    rows = []
-    budget_iters = 300 if quick else 20_000
-    budget_s = 20.0 if quick else 120.0
-    for name in EXPERIMENTS:
-        occ, goal, demo = _experiment(name)
-        sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(mode="nodes"))
-        res = learn(occ, goal, sup, LearnSettings(threshold=1e-8, max_evaluations=500))
-        rows.append(_learn_row(name, "adjoint", "nodes", res))
-        say(f"  {name:<11} adjoint  {res.evaluations:>6} evals {res.seconds:8.3f} s  error {res.final_error:.2e}")
-        paper = learn_paper(
-            occ,
-            goal,
-            sup,
-            LearnSettings(
-                optimizer="gd", learning_rate=1.0, threshold=1e-8, max_evaluations=budget_iters, max_seconds=budget_s
-            ),
-        )
-        row = _learn_row(name, "paper", "nodes", paper)
-        # Where the paper's method stopped short, report what the adjoint method needed to reach its error.
-        hit = np.flatnonzero(res.curve["error"] <= paper.final_error)
-        row["adjoint_evaluations_to_paper_error"] = int(res.curve["evaluation"][hit[0]]) if len(hit) else None
-        row["adjoint_seconds_to_paper_error"] = float(res.curve["seconds"][hit[0]]) if len(hit) else None
-        rows.append(row)
-        say(f"  {name:<11} paper    {paper.evaluations:>6} iters {paper.seconds:8.3f} s  error {paper.final_error:.2e}")
-        tube = learn(
-            occ,
-            goal,
-            supervision_from_demos([demo], occ, goal, SupervisionSettings(mode="tube")),
-            LearnSettings(max_evaluations=300),
-        )
-        f = solve_field(occ, goal, tube.params)
-        path = extract_path(f, demo[0])
-        row = _learn_row(name, "adjoint", "tube", tube)
-        row["reaches_goal"] = bool(path.reached_goal)
-        row["hausdorff_cells"] = round(hausdorff(path.xy_cell, demo, spacing=0.02), 4)
-        rows.append(row)
-    return rows
-
-
-def _learn_row(name, method, supervision, res) -> dict:
-    return {
-        "experiment": name,
-        "method": method,
-        "supervision": supervision,
-        "evaluations": res.evaluations,
-        "seconds": round(res.seconds, 4),
-        "final_error": res.final_error,
-        "reached_threshold": res.reached_threshold,
-        "mean_angle_rad": round(float(np.mean(res.angle_error_rad)), 5),
-        "max_angle_rad": round(float(np.max(res.angle_error_rad)), 5),
-    }
-
-
-def bench_learner_scale(quick: bool, say) -> list[dict]:
-    from hfnav.sim.planning import learn_problem, load_demos, problem_for
-    from hfnav.sim.scenario import load_scenario
-    from hfnav.sim.world import World
-
-    rows = []
-    resolutions = (0.2, 0.1) if quick else (0.2, 0.1, 0.05)
-    for res_m in resolutions:
-        sc = load_scenario(SCENARIOS / "apartment.toml")
-        text = sc.path.read_text().replace("resolution_m = 0.1", f"resolution_m = {res_m}")
-        with tempfile.TemporaryDirectory() as tmp:
-            p = Path(tmp) / "apartment.toml"
-            p.write_text(text.replace('file = "demos/', f'file = "{SCENARIOS}/demos/'))
-            sc = load_scenario(p)
-            with World(sc) as world:
-                problem = problem_for(sc, world)
-            demos = load_demos(problem)
-            settings = LearnSettings(threshold=1e-6, max_evaluations=500, stall_window=25, stall_rtol=1e-3)
-            result = learn_problem(problem, [d[0] for d in demos], settings=settings)
-        rows.append(
-            {
-                "scene": "apartment",
-                "rows": problem.grid.shape[0],
-                "cols": problem.grid.shape[1],
-                "cells": int(problem.grid.occupied.size),
-                "demos": len(demos),
-                "supervision": "tube",
-                "evaluations": result.evaluations,
-                "seconds": round(result.seconds, 3),
-                "final_error": result.final_error,
-                "reached_threshold": result.reached_threshold,
-            }
-        )
-        say(
-            f"  apartment {problem.grid.shape[0]}x{problem.grid.shape[1]}: {result.evaluations} evals, {result.seconds:.2f} s"
-        )
-    return rows
-
-
-def _synthetic(n: int, rng: np.random.Generator):
-    occ = rng.random((n, n)) < 0.2
-    occ[n // 2, n // 2] = False
-    goal = np.zeros_like(occ)
-    goal[n // 2, n // 2] = True
-    return occ, goal
-
-
-def bench_solver(quick: bool, say) -> list[dict]:
-    rng = np.random.default_rng(0)
-    maps = [(f"random_{n}", *_synthetic(n, rng)) for n in ((32, 128, 512) if quick else (32, 128, 512, 1024))]
-    names = sorted(p.stem for p in EPIC_DIR.glob("*.png"))
-    if quick:
-        names = [n for n in names if n in ("umass", "c_space", "small_maze")]
-    epic = [(f"epic/{n}", *load_epic_png(EPIC_DIR / f"{n}.png")) for n in names]
-    rows = []
-    sor_budget = 5.0 if quick else 60.0
-    for name, occ, goal in maps + [(n, g.occupied, goal) for n, g, goal in epic]:
-        cells = int(occ.size)
-        for method in ("direct", "direct-phi", "sor"):
-            repeats = 5 if cells <= 20_000 and method != "sor" else 1
-            settings = SorSettings(relaxation=1.9, residual=1e-12, max_sweeps=100_000, max_seconds=sor_budget)
-            seconds, f = _median_time(
-                lambda m=method, o=occ, g=goal, st=settings: solve_field(o, g, method=m, sor=st),
-                repeats,
-                repeat_below_s=0.0 if method == "sor" else 15.0,
-            )
-            report = validity(f)
-            rows.append(
-                {
-                    "map": name,
-                    "cells": cells,
-                    "free_cells": report.free_cells,
-                    "reachable_cells": report.reachable_cells,
-                    "method": method,
-                    "seconds": round(seconds, 5),
-                    "valid_fraction": report.valid_fraction,
-                    "solves_or_sweeps": f.rounds,
-                    "converged": f.converged,
-                    "min_log10_u": float(f.log_u[f.reachable].min() / np.log(10)) if f.reachable.any() else None,
-                }
-            )
-            say(f"  {name:<22} {method:<10} {seconds:9.4f} s  valid {report.valid_fraction:.4f}")
-    return rows
-
-
-def bench_sim(quick: bool, say) -> dict:
-    from hfnav.planner.field import solve_field as solve
-    from hfnav.sim.chair import Chair
-    from hfnav.sim.controller import PathTracker
-    from hfnav.sim.episode import _footprint_offsets, obstacle_clearance, plan_path_xy_m, random_starts, run_episode
-    from hfnav.sim.planning import problem_for
-    from hfnav.sim.rerun_log import RunLog
-    from hfnav.sim.scenario import load_scenario
-    from hfnav.sim.world import World
-
-    out: dict = {}
-    sc = load_scenario(SCENARIOS / "office.toml")
-    with World(sc) as world:
-        world.ray_cast_occupancy()
-        n_rays = int(np.prod(world.grid_frame()[1]))
-        t_ray, _ = _median_time(world.ray_cast_occupancy, 5)
-        problem = problem_for(sc, world)
-        Chair(world.client, sc.chair, problem.start_xy_m, 0.0)
-        t_steps, _ = _median_time(lambda: [world.step() for _ in range(2400)], 3)
-    out["rays_per_second"] = round(n_rays / t_ray, 1)
-    out["seconds_per_10k_rays"] = round(t_ray * 10_000 / n_rays, 5)
-    out["physics_steps_per_second"] = round(2400 / t_steps, 1)
-
-    field = solve(problem.cspace.occupied, problem.goal)
-    t0 = time.perf_counter()
-    ep = run_episode(problem, field, label="generic", start_xy_m=problem.start_xy_m, start_yaw_rad=0.0)
-    with tempfile.TemporaryDirectory() as tmp:
-        log = RunLog(Path(tmp) / "b.rrd")
-        log.log_episode("generic", ep, sc.chair)
-        log.send_blueprint(["generic"])
-        log.close()
-        rrd_bytes = (Path(tmp) / "b.rrd").stat().st_size
-    wall = time.perf_counter() - t0
-    out["episode_sim_seconds"] = round(ep.time_s, 3)
-    out["episode_wall_seconds_with_logging"] = round(wall, 3)
-    out["realtime_factor"] = round(ep.time_s / wall, 2)
-    out["episode_rrd_bytes"] = rrd_bytes
-
-    tracker = PathTracker(
-        plan_path_xy_m(problem, field, problem.start_xy_m),
-        sc.controller,
-        max_speed_mps=1.0,
-        goal_radius_m=0.2,
-        accel_limits=(0.8, 2.0),
-    )
-    clear = obstacle_clearance(problem.grid, border=False)
-    fp = _footprint_offsets(sc.chair.length_m, sc.chair.width_m)
-    tr = ep.trace
-    ticks = []
-    for k in range(0, len(tr["t_s"]), 3):
-        xy = np.array([tr["x_m"][k], tr["y_m"][k]])
-        t0 = time.perf_counter()
-        tracker.command(
-            xy,
-            tr["yaw_rad"][k],
-            tr["clearance_m"][k],
-            clear,
-            fp,
-            current=(tr["v_cmd_mps"][k], tr["omega_cmd_radps"][k]),
-        )
-        ticks.append(time.perf_counter() - t0)
-    out["controller_ms_per_tick_median"] = round(1e3 * statistics.median(ticks), 4)
-    out["controller_ms_per_tick_p95"] = round(1e3 * float(np.percentile(ticks, 95)), 4)
-    say(
-        f"  rays/s {out['rays_per_second']:.0f}, real-time factor {out['realtime_factor']:.1f} with logging, controller {out['controller_ms_per_tick_median']:.3f} ms/tick"
-    )
-
-    starts = 3 if quick else 20
-    reach = []
-    for name in INDOOR:
-        sc = load_scenario(SCENARIOS / f"{name}.toml")
-        with World(sc) as world:
-            problem = problem_for(sc, world)
-        field = solve(problem.cspace.occupied, problem.goal)
-        eps = [
-            run_episode(problem, field, label="generic", start_xy_m=xy, start_yaw_rad=yaw)
-            for xy, yaw in random_starts(problem, starts, np.random.default_rng(7))
-        ]
-        reach.append(
-            {
-                "scene": name,
-                "starts": starts,
-                "reached": int(sum(e.reached_goal for e in eps)),
-                "collisions": int(sum(e.collisions for e in eps)),
-                "median_realtime_factor": round(statistics.median(e.realtime_factor for e in eps), 1),
-            }
-        )
-        say(f"  {name:<10} {reach[-1]['reached']}/{starts} reached, {reach[-1]['collisions']} collisions")
-    out["random_starts"] = reach
-    return out
-
-
-def run_bench(quick: bool, say=print) -> dict:
-    result = {"quick": quick, "machine": machine()}
-    say("learner: the paper's experiments")
-    result["learner"] = bench_learner(quick, say)
-    say("learner at scale")
-    result["learner_scale"] = bench_learner_scale(quick, say)
-    say("solver")
-    result["solver"] = bench_solver(quick, say)
-    say("simulation")
-    result["sim"] = bench_sim(quick, say)
-    try:
-        from hfnav.sim.transfer import bench_transfer
-    except ImportError:
-        bench_transfer = None
-    if bench_transfer is not None:
-        say("transfer")
-        result["transfer"] = bench_transfer(quick, say)
+    result = {"quick": quick, "seed": seed, "machine": sections.machine()}
+    plan = [
+        ("learner", "learner: the paper's experiments", sections.bench_learner),
+        ("learner_scale", "learner at scale", sections.bench_learner_scale),
+        ("solver", "solver", sections.bench_solver),
+        ("sim", "simulation", sections.bench_sim),
+        ("transfer", "transfer", lambda q, rng, s: bench_transfer(q, s)),
+    ]
+    for k, (key, title, fn) in enumerate(plan):
+        say(title)
+        result[key] = fn(quick, np.random.default_rng([seed, k]), say)
     return result
 
 

@@ -1,126 +1,83 @@
-"""``hfnav``: one entry point, one subcommand a verb.
+"""hfnav: one entry point, one subcommand a verb (each in its own module under tools/).
 
-Exit codes: 0 success, 1 a run that completed but failed its task, 2 bad input (one line on
-stderr naming the file and the problem, no traceback).
+Exit codes: 0 success; 1 a run that completed but failed its task; 2 bad input (one line on
+stderr naming the file and the problem, no traceback, nothing written); 130, 143 or 129
+interrupted by SIGINT, SIGTERM or SIGHUP (nothing half-written is left behind).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
 
 __all__ = ["main"]
 
+DESCRIPTION = (
+    "hfnav: preference-learning harmonic-function navigation for a simulated powered wheelchair.\n"
+    "Run scenarios headless, learn a user's preferences from driven demonstrations, record them by teleop."
+)
+COMMANDS = ("run", "learn", "field", "teleop", "bench", "sweep", "scenarios")
+EXIT_CODES = """exit codes:
+  0    success
+  1    the run completed but failed its task (a chair did not reach the goal, or collided)
+  2    bad input: one line on stderr names the file and the problem; nothing is written
+  130  interrupted (SIGINT); 143 SIGTERM; 129 SIGHUP: nothing half-written is left behind"""
 
-def _add_learning_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--method", choices=("adjoint", "paper"), help="exact adjoint + L-BFGS (default) or the paper's Algorithm 1"
-    )
-    p.add_argument("--supervision", choices=("tube", "nodes"), help="tube (default) or the paper's path nodes only")
-    p.add_argument("--max-evaluations", type=int, metavar="N", help="objective-evaluation budget (paper: iterations)")
-    p.add_argument("--max-seconds", type=float, metavar="S", help="wall-time budget of learning, seconds")
+
+class Interrupted(KeyboardInterrupt):
+    """Raised by the SIGTERM and SIGHUP handlers, so every cleanup path of SIGINT runs."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _on_signal(signum, frame):
+    raise Interrupted(signum)
+
+
+def _version() -> str:
+    try:
+        return version("hfnav")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr and exit code 2, like every other input error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Shows each option's default (where it has one worth showing) and keeps the epilog's layout."""
+
+    def _format_text(self, text: str) -> str:
+        return super()._format_text(text.replace("``", ""))  # docstrings' literal markup
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        hidden = default is None or default is False or default == argparse.SUPPRESS
+        if "%(default)" in text or hidden or action.nargs == 0:
+            return text
+        if isinstance(default, (list, tuple)) and not default:
+            return text
+        return f"{text} (default: %(default)s)"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hfnav", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("run", help="build a scenario, learn from its demos, drive the generic and the learned chair")
-    p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory for <name>.rrd, .json and figures")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random choice (start jitter)")
-    p.add_argument("--profile", metavar="PROFILE.npz", help="drive with this learned profile instead of learning")
-    p.add_argument("--no-learn", action="store_true", help="drive the generic field only")
-    p.add_argument(
-        "--start-jitter-m", type=float, default=0.0, metavar="M", help="random offset of the start, metres (seeded)"
-    )
-    _add_learning_options(p)
-
-    p = sub.add_parser("learn", help="learn a preference profile from a scenario's demonstrations")
-    p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--out", required=True, metavar="PROFILE.npz", help="where to write the profile")
-    p.add_argument("--rrd", metavar="FILE.rrd", help="also log the learning session to this Rerun file")
-    p.add_argument("--seed", type=int, default=0, help="seed (learning itself is deterministic)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
-    p.add_argument(
-        "--model",
-        choices=("cells", "features"),
-        default="cells",
-        help="per-cell parameters (default) or a transferable feature model",
-    )
-    _add_learning_options(p)
-
-    p = sub.add_parser("field", help="compute the harmonic field of a ROS map YAML or an epic PNG")
-    p.add_argument("map", help="ROS map_server YAML or epic-encoded PNG (0 obstacle, 255 goal)")
-    p.add_argument(
-        "--goal-xy-m", type=float, nargs=2, metavar=("X", "Y"), help="goal in world metres (else the PNG's goal pixels)"
-    )
-    p.add_argument("--inflate-m", type=float, default=0.0, metavar="R", help="C-space inflation radius, metres")
-    p.add_argument("--params", metavar="PROFILE.npz", help="learned parameters for this grid")
-    p.add_argument(
-        "--solver", choices=("direct", "direct-phi", "sor"), default="direct", help="linear solver (default: direct)"
-    )
-    p.add_argument("--sor-relaxation", type=float, default=1.9, metavar="C", help="SOR relaxation factor in (0, 2)")
-    p.add_argument("--sor-residual", type=float, default=1e-13, metavar="R", help="SOR stops below this largest update")
-    p.add_argument("--sor-max-sweeps", type=int, default=20000, metavar="N", help="SOR sweep budget")
-    p.add_argument("--out", metavar="FIELD.npz", help="write log u and masks to this file")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-
-    p = sub.add_parser("teleop", help="drive the chair yourself and record a demonstration CSV (and .rrd)")
-    p.add_argument("scenario", help="scenario TOML file (its [task] start is where you start)")
-    p.add_argument(
-        "--out", required=True, metavar="DEMO.csv", help="demonstration to write; DEMO.rrd is written beside it"
-    )
-    p.add_argument(
-        "--input", default="terminal", metavar="SOURCE", help="terminal (default), gui, gamepad, or script:FILE"
-    )
-    p.add_argument(
-        "--live",
-        nargs="?",
-        const="rerun+http://127.0.0.1:9876/proxy",
-        metavar="URL",
-        help="stream to a running Rerun viewer",
-    )
-    p.add_argument("--force", action="store_true", help="overwrite an existing DEMO.csv")
-    p.add_argument("--seed", type=int, default=0, help="recorded in the header (the simulation is deterministic)")
-    p.add_argument(
-        "--max-duration-s", type=float, default=600.0, metavar="S", help="end the recording after this many seconds"
-    )
-    p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
-
-    p = sub.add_parser("bench", help="measure speed and quality side by side; write JSON and Markdown tables")
-    p.add_argument("--quick", action="store_true", help="a smoke run of under two minutes")
-    p.add_argument("--out", required=True, metavar="FILE.json", help="results; FILE.md gets the README tables")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic maps and random starts")
-
-    p = sub.add_parser("sweep", help="run many episodes in parallel (processes or Ray) and aggregate them")
-    p.add_argument("scenarios", nargs="+", help="scenario TOML files")
-    p.add_argument("--starts", type=int, default=20, metavar="N", help="random starts per scenario")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K", help="parallel processes")
-    p.add_argument("--field", choices=("generic", "learned", "both"), default="generic", help="which field drives")
-    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster at ADDRESS ('local' starts one here)")
-    p.add_argument("--out", required=True, metavar="FILE.json", help="per-episode metrics and aggregates")
-
-    p = sub.add_parser("scenarios", help="list the shipped scenarios, a line each")
-    p.add_argument("dir", nargs="?", help="folder of scenario files (default: the shipped ones)")
+    parser = _Parser(prog="hfnav", description=DESCRIPTION, epilog=EXIT_CODES, formatter_class=_Formatter)
+    parser.add_argument("--version", action="version", version=f"hfnav {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        import_module(f"hfnav.tools.{name}").add_parser(sub, formatter_class=_Formatter, epilog=EXIT_CODES)
     return parser
-
-
-def _dispatch(args) -> int:
-    from hfnav.tools import commands
-
-    handlers = {
-        "run": commands.cmd_run,
-        "learn": commands.cmd_learn,
-        "field": commands.cmd_field,
-        "scenarios": commands.cmd_scenarios,
-        "teleop": commands.cmd_teleop,
-        "bench": commands.cmd_bench,
-        "sweep": commands.cmd_sweep,
-    }
-    return handlers[args.command](args)
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
@@ -144,17 +101,22 @@ def _input_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _on_signal)
     errors = _input_errors()
     try:
-        return _dispatch(args)
+        return import_module(f"hfnav.tools.{args.command}").main(args)
     except errors as exc:
         print(f"hfnav {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except PermissionError as exc:
         print(f"hfnav {args.command}: error: {exc.filename}: permission denied", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"hfnav {args.command}: interrupted ({exc}); nothing was written", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
-        print(f"hfnav {args.command}: interrupted", file=sys.stderr)
+        print(f"hfnav {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into `head` and the like
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

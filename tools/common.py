@@ -1,16 +1,24 @@
-"""Helpers shared by the commands: errors, progress bars, atomic output."""
+"""Helpers shared by the commands: the input error, progress bars, the output folder."""
 
 from __future__ import annotations
 
-import json
+import argparse
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["InputError", "Progress", "check_writable_dir", "check_writable_file", "write_json_atomic"]
+__all__ = [
+    "InputError",
+    "Progress",
+    "check_writable_dir",
+    "finite_float",
+    "non_negative_float",
+    "positive_float",
+    "positive_int",
+    "seed",
+]
 
 
 class InputError(ValueError):
@@ -18,84 +26,104 @@ class InputError(ValueError):
 
 
 class Progress:
-    """A one-line progress bar on stderr, drawn only when stdout is a terminal."""
+    """A one-line progress bar on stderr, drawn only when stdout and stderr are terminals.
 
-    def __init__(self, label: str, total: float | None = None, *, unit: str = ""):
-        self.label, self.total, self.unit = label, total, unit
+    ``total`` is the value at which the bar is full. :meth:`done` draws it full at the value
+    reached (work that stops early, as learning at its threshold, ends as a full bar) and ends
+    the line.
+    """
+
+    def __init__(self, label: str, total: float, *, unit: str = ""):
+        self.label, self.total, self.unit = label, float(total), unit
         self.enabled = sys.stdout.isatty() and sys.stderr.isatty()
-        self.start = time.perf_counter()
         self.last = 0.0
+        self.value = 0.0
+        self.note = ""
 
     def update(self, value: float, note: str = "") -> None:
+        self.value, self.note = value, note
         if not self.enabled:
             return
         now = time.perf_counter()
         if now - self.last < 0.1:
             return
         self.last = now
-        if self.total:
-            frac = min(max(value / self.total, 0.0), 1.0)
-            bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-            text = f"\r{self.label} [{bar}] {value:.0f}/{self.total:.0f}{self.unit} {note}"
-        else:
-            text = f"\r{self.label} {value:.0f}{self.unit} {note}"
+        self._draw(value)
+
+    def _draw(self, value: float) -> None:
+        frac = min(max(value / self.total, 0.0), 1.0) if self.total > 0 else 1.0
+        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+        text = f"\r{self.label} [{bar}] {value:.0f}/{self.total:.0f}{self.unit} {self.note}"
         sys.stderr.write(text[:120].ljust(80))
         sys.stderr.flush()
 
     def done(self) -> None:
         if self.enabled:
-            sys.stderr.write("\r" + " " * 100 + "\r")
+            if self.value > 0:
+                self.total = min(self.total, self.value)
+            self._draw(self.total)
+            sys.stderr.write("\n")
             sys.stderr.flush()
 
 
 def check_writable_dir(path: str | os.PathLike) -> Path:
-    """Create ``path`` if needed and check that files can be written in it."""
+    """Create the output folder ``path`` if needed and check that files can be written in it."""
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a directory")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{path}: cannot create the output directory ({exc.strerror})") from None
-    if not path.is_dir() or not os.access(path, os.W_OK | os.X_OK):
+    if not os.access(path, os.W_OK | os.X_OK):
         raise InputError(f"{path}: the output directory is not writable")
     return path
 
 
-def check_writable_file(path: str | os.PathLike, *, force: bool = True) -> Path:
-    """Check that ``path`` can be written (its directory exists and is writable)."""
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, expected a file path")
-    if not parent.is_dir():
-        raise InputError(f"{path}: the directory {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{path}: the directory {parent} is not writable")
-    if path.exists() and not force:
-        raise InputError(f"{path}: exists; pass --force to overwrite")
-    return path
+# -- argument types: every number is checked where it is parsed ------------------------------
 
 
-def _clean(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
-def write_json_atomic(path: str | os.PathLike, data) -> Path:
-    """Write JSON through a temporary file and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def finite_float(text: str) -> float:
+    """A finite number."""
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_clean(data), fh, indent=2)
-            fh.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got '{text}'")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def seed(text: str) -> int:
+    """A seed for ``numpy.random.default_rng``: a whole number from 0 to 2**63 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 2**63 - 1, got {text}")
+    return value

@@ -42,15 +42,18 @@ def test_ros_map_round_trip_is_lossless(tmp_path, rng):
     for fmt in ("pgm", "png"):
         occ = rng.random((37, 53)) < 0.3
         grid = OccupancyGrid(occ, 0.05, (-1.25, 3.5))
-        save_ros_map(grid, tmp_path / f"m_{fmt}.yaml", image_format=fmt)
+        save_ros_map(grid, tmp_path / f"m_{fmt}.yaml", tmp_path / f"m_{fmt}.{fmt}")
         back = load_ros_map(tmp_path / f"m_{fmt}.yaml")
         np.testing.assert_array_equal(back.occupied, occ)
         assert back.resolution_m == 0.05
         assert back.origin_xy_m == (-1.25, 3.5)
-        save_ros_map(back, tmp_path / f"again_{fmt}.yaml", image_format=fmt)
+        save_ros_map(back, tmp_path / f"again_{fmt}.yaml", tmp_path / f"again_{fmt}.{fmt}")
         assert (tmp_path / f"again_{fmt}.yaml").read_text().replace("again", "m") == (
             tmp_path / f"m_{fmt}.yaml"
         ).read_text()
+    # Written under temporary names, the YAML still names the final image.
+    save_ros_map(grid, tmp_path / ".t.yaml.tmp", tmp_path / ".t.pgm.tmp", image_name="t.pgm")
+    assert "image: t.pgm\n" in (tmp_path / ".t.yaml.tmp").read_text()
 
 
 def test_ros_map_flips_image_rows(tmp_path):

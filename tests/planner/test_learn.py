@@ -144,10 +144,11 @@ def test_profile_round_trip_and_shape_check(tmp_path, rng):
     prof = Profile("cells", (5, 7), 0.1, (1.0, 2.0), params, provenance={"final_error": 1e-9})
     save_profile(tmp_path / "p.npz", prof)
     back = load_profile(tmp_path / "p.npz")
-    np.testing.assert_array_equal(back.params_for((5, 7)), params)
+    free, goal = np.zeros((5, 7), bool), np.zeros((5, 7), bool)
+    np.testing.assert_array_equal(back.params_for(free, goal, 0.1), params)
     assert back.provenance["final_error"] == 1e-9 and back.origin_xy_m == (1.0, 2.0)
     with pytest.raises(ProfileError, match="5x7 grid"):
-        back.params_for((6, 7), "p.npz")
+        back.params_for(np.zeros((6, 7), bool), np.zeros((6, 7), bool), 0.1, "p.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ProfileError, match="junk"):
         load_profile(tmp_path / "junk.npz")

@@ -5,18 +5,16 @@ import pytest
 
 from hfnav.planner.field import solve_field
 from hfnav.sim.episode import random_starts, run_episode
-from hfnav.sim.planning import learn_problem, load_demos, problem_for
+from hfnav.sim.learning import learn_cells, load_demos
+from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.world import World
 from tests.conftest import SCENARIOS
 
 INDOOR = ("apartment", "office", "lounge", "gallery")
 
 
 def _problem(name):
-    sc = load_scenario(SCENARIOS / f"{name}.toml")
-    with World(sc) as world:
-        return problem_for(sc, world)
+    return build_problem(load_scenario(SCENARIOS / f"{name}.toml"))
 
 
 @pytest.mark.parametrize("name", INDOOR)
@@ -38,9 +36,9 @@ def test_twenty_random_starts_reach_the_goal_without_collision(name):
 def test_learned_field_reproduces_the_driven_demonstration(name):
     problem = _problem(name)
     demos = load_demos(problem)
-    result = learn_problem(problem, [d[0] for d in demos])
+    result = learn_cells(problem, demos)
     field = solve_field(problem.cspace.occupied, problem.goal, result.params)
-    xy_cell, rec = demos[0]
+    rec = demos[0].recording
     demo_xy = rec.xy_m
     ep = run_episode(
         problem, field, label="learned", start_xy_m=demo_xy[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=demo_xy

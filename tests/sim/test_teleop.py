@@ -12,10 +12,10 @@ import pytest
 from hfnav.planner.field import solve_field
 from hfnav.sim.demo_csv import DemoCsvError, read_demo_csv
 from hfnav.sim.episode import run_episode
-from hfnav.sim.planning import learn_problem, load_demos, problem_for
+from hfnav.sim.learning import learn_cells, load_demos
+from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.teleop import KeyLatch, ScriptError, parse_script
-from hfnav.sim.world import World
 from tests.conftest import ROOT, SCENARIOS
 
 
@@ -97,20 +97,42 @@ def test_terminal_teleop_through_a_pty(tmp_path):
     assert abs(rec.columns["v_mps"][-1]) < 0.02
 
 
-def test_killed_recording_loads_up_to_its_last_tick(tmp_path):
+def _recording(tmp_path, out):
     script = tmp_path / "long.script"
     script.write_text("0.0 set 0.4 0.0\n200.0 quit\n")
-    out = tmp_path / "demo.csv"
     proc = subprocess.Popen(
         [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", f"script:{script}"],
-        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     deadline = time.time() + 60
-    while time.time() < deadline and (not out.exists() or out.read_text().count("\n") < 60):
+    while time.time() < deadline:
+        temps = list(out.parent.glob(f".{out.name}.*.tmp"))
+        if temps and temps[0].read_text().count("\n") >= 60:
+            return proc, temps[0]
         time.sleep(0.05)
+    proc.kill()
+    raise AssertionError("the recording did not start")
+
+
+def test_interrupted_recording_is_kept_and_a_killed_one_still_loads(tmp_path):
+    # SIGTERM ends the recording like q: both files move into place, no temporary file stays.
+    out = tmp_path / "term" / "demo.csv"
+    out.parent.mkdir()
+    proc, _ = _recording(tmp_path, out)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    rec = read_demo_csv(out)
+    assert len(rec.t_s) >= 50 and out.with_suffix(".rrd").exists()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["demo.csv", "demo.rrd"]
+    # SIGKILL leaves no chance to clean up: the temporary CSV, flushed every tick, still loads.
+    out = tmp_path / "kill" / "demo.csv"
+    out.parent.mkdir()
+    proc, temp = _recording(tmp_path, out)
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    rec = read_demo_csv(out)  # loads: every row was flushed as it was written
+    proc.communicate(timeout=60)
+    assert not out.exists()
+    rec = read_demo_csv(temp)
     assert len(rec.t_s) >= 50
     np.testing.assert_allclose(np.diff(rec.t_s), 1 / 30, atol=1e-5)
 
@@ -158,12 +180,10 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     text = (SCENARIOS / "gallery.toml").read_text().replace('file = "demos/gallery_wall_follow.csv"', f'file = "{csv}"')
     scen = tmp_path / "g.toml"
     scen.write_text(text)
-    sc = load_scenario(scen)
-    with World(sc) as world:
-        problem = problem_for(sc, world)
+    problem = build_problem(load_scenario(scen))
     demos = load_demos(problem)
-    result = learn_problem(problem, [d[0] for d in demos])
-    rec = demos[0][1]
+    result = learn_cells(problem, demos)
+    rec = demos[0].recording
     ep = run_episode(
         problem, solve_field(problem.cspace.occupied, problem.goal, result.params), label="learned",
         start_xy_m=rec.xy_m[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=rec.xy_m,

@@ -3,7 +3,7 @@ import pytest
 
 from hfnav.planner.grid import OccupancyGrid, save_ros_map
 from hfnav.sim.chair import Chair
-from hfnav.sim.planning import TaskError, problem_for
+from hfnav.sim.planning import TaskError, build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.world import RAY_BATCH, World, merge_rectangles
 from tests.conftest import SCENARIOS
@@ -68,7 +68,7 @@ def test_bad_tasks_are_reported(tmp_path):
         p.write_text(base.replace(old, new).replace('file = "demos/', f'file = "{SCENARIOS}/demos/'))
         sc = load_scenario(p)
         with World(sc) as world, pytest.raises(TaskError, match=message):
-            problem_for(sc, world)
+            build_problem(sc, world=world)
 
 
 def test_unreachable_goal_is_reported(tmp_path):
@@ -95,5 +95,5 @@ goal_xy_m = [4.5, 1.5]
 """
     (tmp_path / "s.toml").write_text(text)
     sc = load_scenario(tmp_path / "s.toml")
-    with World(sc) as world, pytest.raises(TaskError, match="unreachable"):
-        problem_for(sc, world)
+    with pytest.raises(TaskError, match="unreachable"):
+        build_problem(sc)

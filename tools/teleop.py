@@ -1,0 +1,126 @@
+"""``hfnav teleop``: drive the chair yourself and record a demonstration CSV (and DEMO.rrd beside it).
+
+The recording is written tick by tick under a temporary name and moved into place, with its
+``.rrd``, when it ends: by ``q``, the script's end, the duration limit, or an interrupt
+(Ctrl-C, SIGTERM, SIGHUP), which ends the recording and keeps what was driven.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from hfnav.sim.demo_csv import DemoWriter
+from hfnav.sim.planning import build_problem
+from hfnav.sim.scenario import load_scenario
+from hfnav.tools.common import InputError, positive_float, seed
+from hfnav.tools.output import OutputSet
+
+LIVE_DEFAULT = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def add_parser(sub, **kw) -> None:
+    p = sub.add_parser(
+        "teleop", help="drive the chair yourself and record a demonstration CSV (and .rrd)", description=__doc__, **kw
+    )
+    p.add_argument("scenario", type=Path, help="scenario TOML file (its [task] start is where you start)")
+    p.add_argument("--out", type=Path, required=True, metavar="DEMO.csv", help="demonstration; DEMO.rrd goes beside it")
+    p.add_argument("--input", default="terminal", metavar="SOURCE", help="terminal, gui, gamepad, or script:FILE")
+    p.add_argument("--live", nargs="?", const=LIVE_DEFAULT, metavar="URL", help=f"stream to a viewer ({LIVE_DEFAULT})")
+    p.add_argument("--force", action="store_true", help="overwrite an existing DEMO.csv and DEMO.rrd")
+    p.add_argument("--seed", type=seed, default=0, help="recorded in the header (the simulation is deterministic)")
+    p.add_argument("--max-duration-s", type=positive_float, default=600.0, metavar="S", help="end after this long")
+    p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
+
+
+def _source(kind: str, scenario, world):
+    from hfnav.sim import import_pybullet
+    from hfnav.sim.teleop import GamepadInput, GuiInput, ScriptInput, TerminalInput
+
+    if kind.startswith("script:"):
+        return ScriptInput(Path(kind[len("script:") :]))
+    if kind == "terminal":
+        return TerminalInput()
+    if kind == "gui":
+        return GuiInput(import_pybullet(), world.client)
+    try:
+        return GamepadInput(scenario.chair.max_speed_mps, scenario.chair.max_yaw_rate_radps)
+    except OSError as exc:
+        raise InputError(str(exc)) from None
+
+
+def main(args) -> int:
+    from hfnav.sim.rerun_log import RunLog
+    from hfnav.sim.teleop import ScriptInput, teleop
+    from hfnav.sim.world import World
+
+    scenario = load_scenario(args.scenario)
+    kind = args.input
+    if kind == "terminal" and not sys.stdin.isatty():
+        raise InputError("--input terminal needs a terminal on standard input; use --input script:FILE when scripted")
+    if not (kind.startswith("script:") or kind in ("terminal", "gui", "gamepad")):
+        raise InputError(f"--input must be terminal, gui, gamepad or script:FILE, got '{kind}'")
+    if scenario.task.start_xy_m is None:
+        raise InputError(f"{scenario.path}: teleop needs [task] start_xy_m")
+    script = ScriptInput(Path(kind[len("script:") :])) if kind.startswith("script:") else None
+    inputs = [scenario.path, script.path if script else None]
+    interrupted = None
+    with OutputSet(force=args.force, inputs=inputs) as outputs:
+        csv_tmp = outputs.add(args.out)
+        rrd_path = args.out.with_suffix(".rrd")
+        rrd_tmp = outputs.add(rrd_path)
+        with World(scenario, gui=(kind == "gui")) as world:
+            problem = build_problem(scenario, world=world)
+            source = script or _source(kind, scenario, world)
+            header = {
+                "scenario": scenario.name,
+                "scenario_file": str(scenario.path),
+                "resolution_m": problem.resolution_m,
+                "control_rate_hz": scenario.controller.control_rate_hz,
+                "physics_rate_hz": 240,
+                "seed": args.seed,
+                "input": source.describe(),
+                "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; "
+                "v_mps m/s; omega_radps rad/s",
+            }
+            interactive = script is None and sys.stderr.isatty()
+
+            def status(t_s, st, latch, collisions):
+                if interactive and int(t_s * 30) % 6 == 0:
+                    sys.stderr.write(
+                        f"\rt {t_s:6.1f} s  v {latch.v_mps:+.2f} m/s  omega {latch.omega_radps:+.2f} rad/s"
+                        f"  at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}   "
+                    )
+                    sys.stderr.flush()
+
+            if interactive:
+                sys.stderr.write("keys: w/up faster, s/down slower, a/left and d/right turn, space stop, q quit\n")
+            result = None
+            with RunLog(rrd_tmp, recording_name=f"teleop-{scenario.name}", live_url=args.live) as log:
+                log.log_map(problem.grid, problem.cspace)
+                log.log_scene(world.boxes)
+                log.log_chair_shape("teleop", scenario.chair)
+                log.send_blueprint(["teleop"])
+                try:
+                    with DemoWriter(csv_tmp, header) as writer:
+                        result = teleop(
+                            scenario, source, writer, world=world, start_xy_m=np.array(scenario.task.start_xy_m),
+                            start_yaw_rad=scenario.task.start_yaw_rad, log=log, max_duration_s=args.max_duration_s,
+                            stop_at_goal=args.stop_at_goal, status=status,
+                        )  # fmt: skip
+                except KeyboardInterrupt as exc:
+                    interrupted = exc  # ends the recording; what was driven is kept
+                finally:
+                    source.close()
+                    if interactive:
+                        sys.stderr.write("\n")
+    if result is None:
+        print(f"recording interrupted: {args.out} holds every tick up to the interruption (and {rrd_path})")
+        return 128 + getattr(interrupted, "signum", 2)
+    print(f"recorded {result.ticks} ticks, {result.time_s:.1f} s, to {args.out} (and {rrd_path})")
+    print(f"  collisions {result.collisions}, reached goal {result.reached_goal}, ended by {result.end_reason}")
+    if result.ticks < 2:
+        print("  note: fewer than two poses; learning needs a longer demonstration")
+    return 0
