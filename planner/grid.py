@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from hfnav.planner.files import read_text
+
 __all__ = [
     "MapFormatError",
     "OccupancyGrid",
@@ -243,12 +245,7 @@ def load_ros_map(yaml_path: str | os.PathLike) -> OccupancyGrid:
     import yaml
 
     yaml_path = Path(yaml_path)
-    try:
-        text = yaml_path.read_text()
-    except FileNotFoundError:
-        raise MapFormatError(f"{yaml_path}: map file not found") from None
-    except OSError as exc:
-        raise MapFormatError(f"{yaml_path}: cannot read ({exc.strerror})") from None
+    text = read_text(yaml_path, "map file", MapFormatError, max_bytes=1_000_000)
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:

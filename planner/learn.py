@@ -283,6 +283,22 @@ class _Recorder:
             self.reason = "seconds"
             raise _Stop
 
+    def result(self, params_of: Callable[[np.ndarray], np.ndarray], supervised_cells: np.ndarray) -> LearnResult:
+        """The best evaluation so far as a :class:`LearnResult`; ``params_of`` maps theta to params."""
+        loss, theta, ang = self.best
+        return LearnResult(
+            params=params_of(theta),
+            evaluations=len(self.rows),
+            seconds=time.perf_counter() - self.start,
+            final_error=float(loss),
+            reached_threshold=bool(loss < self.settings.threshold),
+            converged=self.reason in ("threshold", "stalled"),
+            angle_error_rad=ang,
+            supervised_cells=supervised_cells,
+            curve=self.curve(),
+            stop_reason=self.reason,
+        )
+
     def curve(self) -> dict:
         arr = np.array(self.rows, dtype=float).reshape(-1, 5)
         keys = ("evaluation", "error", "mean_angle_rad", "max_angle_rad", "seconds")
@@ -360,16 +376,4 @@ def learn(
             recorder.reason = f"lbfgs: {res.message}"
     except _Stop:
         pass
-    loss, theta, ang = recorder.best
-    return LearnResult(
-        params=objective.params(theta),
-        evaluations=len(recorder.rows),
-        seconds=time.perf_counter() - recorder.start,
-        final_error=float(loss),
-        reached_threshold=bool(loss < settings.threshold),
-        converged=recorder.reason in ("threshold", "stalled"),
-        angle_error_rad=ang,
-        supervised_cells=objective.sup_cells,
-        curve=recorder.curve(),
-        stop_reason=recorder.reason,
-    )
+    return recorder.result(objective.params, objective.sup_cells)

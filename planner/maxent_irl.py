@@ -21,14 +21,16 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import minimize
+from scipy.sparse.linalg import spsolve
 from scipy.special import logsumexp
 
 from hfnav.planner.features import FeatureSpec, cell_features
 from hfnav.planner.field import goal_connected
 from hfnav.planner.grid import in_bounds, xy_cell_to_ij
 
-__all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "cells_from_polyline", "fit_maxent_irl"]
+__all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "MaxEntObjective", "cells_from_polyline", "fit_maxent_irl"]
 
 _BASE_COST = np.log(8.0) + 0.5
 _MOVES = ((0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1))
@@ -119,18 +121,19 @@ class MaxEntGrid:
         pi[:, self.is_goal] = 0.0
         return pi
 
-    def visitation(self, pi: np.ndarray, start: int, horizon: int) -> np.ndarray:
-        d = np.zeros(len(self.states))
-        d[start] = 1.0
-        total = np.zeros_like(d)
-        nxt = np.maximum(self.next, 0)
-        for _ in range(horizon):
-            total += d
-            flow = pi * d[None, :]
-            flow[:, self.is_goal] = 0.0
-            d = np.zeros_like(d)
-            np.add.at(d, nxt.ravel(), flow.ravel())
-        return total
+    def visitation(self, pi: np.ndarray, start: int) -> np.ndarray:
+        """Expected visits (n,) of each state from ``start`` until a goal absorbs the walk.
+
+        Exact: ``mu = (I - P^T)^-1 e_start`` with ``P`` the policy's transitions between
+        non-goal states (every usable state reaches a goal, so ``I - P^T`` is invertible).
+        """
+        n = len(self.states)
+        ok = (self.next >= 0) & ~self.is_goal[None, :]
+        src = np.broadcast_to(np.arange(n), self.next.shape)[ok]
+        p_t = sp.csc_matrix((pi[ok], (self.next[ok], src)), shape=(n, n))
+        rhs = np.zeros(n)
+        rhs[start] = 1.0
+        return spsolve((sp.identity(n, format="csc") - p_t).tocsc(), rhs)
 
     def greedy_path(self, cost: np.ndarray, v: np.ndarray, start: int) -> list[int]:
         q = -cost + v[np.maximum(self.next, 0)]
@@ -159,6 +162,59 @@ class IrlResult:
     neg_log_likelihood: float
 
 
+class MaxEntObjective:
+    """The demonstrations' negative log-likelihood and its exact gradient in ``theta`` (F,).
+
+    Parameters
+    ----------
+    scenes : list of (occupied, goal, resolution_m, demos)
+        Grids with their demonstrations as cell-coordinate polylines (n, 2).
+    spec : FeatureSpec
+    l2 : float
+        Weight of ``l2 / 2 * |theta|^2``.
+    """
+
+    def __init__(self, scenes, spec: FeatureSpec, l2: float):
+        self.spec, self.l2 = spec, l2
+        self.data = []
+        for occ, goal, res, demos in scenes:
+            grid = MaxEntGrid(occ, goal, res, spec)
+            for demo in demos:
+                chain = cells_from_polyline(demo, grid.usable)
+                idx = [int(grid.index[i * occ.shape[1] + j]) for i, j in chain]
+                moves = []
+                for a, b in zip(idx[:-1], idx[1:], strict=True):
+                    k = np.flatnonzero(grid.next[:, a] == b)
+                    if len(k):
+                        moves.append((int(k[0]), a))
+                if moves:
+                    self.data.append((grid, idx[0], np.array(moves)))
+        if not self.data:
+            raise ValueError("no usable demonstration for MaxEnt IRL")
+        self.evaluations = 0
+
+    def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        nll, grad = 0.5 * self.l2 * float(theta @ theta), self.l2 * theta.copy()
+        for grid, s0, moves in self.data:
+            cost = grid.costs(theta)
+            v = grid.soft_values(cost)
+            pi = grid.policy(cost, v)
+            a, s = moves[:, 0], moves[:, 1]
+            nll -= float(np.sum(-cost[a, s])) - v[s0]
+            # d(-cost)/dtheta = -cost * phi(next): demonstrated minus expected.
+            nxt = grid.next[a, s]
+            dcost = grid.cost_gradient_factor(cost)
+            demo_grad = -(dcost[a, s][None, :] * grid.phi[:, nxt]).sum(axis=1)
+            mu = grid.visitation(pi, s0)
+            flow = pi * mu[None, :]
+            flow[:, grid.is_goal] = 0.0
+            w = flow * dcost
+            exp_grad = -(grid.phi[:, np.maximum(grid.next, 0)] * w[None]).sum(axis=(1, 2))
+            grad -= demo_grad - exp_grad
+        return nll, grad
+
+
 def fit_maxent_irl(
     scenes: list[tuple[np.ndarray, np.ndarray, float, list[np.ndarray]]],
     *,
@@ -168,54 +224,16 @@ def fit_maxent_irl(
 ) -> IrlResult:
     """Fit ``theta`` on scenes of (occupied, goal, resolution_m, demos as cell-coordinate polylines)."""
     spec = spec or FeatureSpec()
-    data = []
-    for occ, goal, res, demos in scenes:
-        grid = MaxEntGrid(occ, goal, res, spec)
-        for demo in demos:
-            chain = cells_from_polyline(demo, grid.usable)
-            idx = [int(grid.index[i * occ.shape[1] + j]) for i, j in chain]
-            moves = []
-            for a, b in zip(idx[:-1], idx[1:], strict=True):
-                k = np.flatnonzero(grid.next[:, a] == b)
-                if len(k):
-                    moves.append((int(k[0]), a))
-            if moves:
-                data.append((grid, idx[0], moves, 3 * len(idx)))
-    if not data:
-        raise ValueError("no usable demonstration for MaxEnt IRL")
+    objective = MaxEntObjective(scenes, spec, l2)
     start = time.perf_counter()
-    count = [0]
-
-    def fun(theta):
-        count[0] += 1
-        nll, grad = 0.5 * l2 * float(theta @ theta), l2 * theta.copy()
-        for grid, s0, moves, horizon in data:
-            cost = grid.costs(theta)
-            v = grid.soft_values(cost)
-            pi = grid.policy(cost, v)
-            a = np.array([m[0] for m in moves])
-            s = np.array([m[1] for m in moves])
-            nll -= float(np.sum(-cost[a, s])) - v[s0]
-            # d(-cost)/dtheta = -cost * phi(next): demonstrated minus expected.
-            nxt = grid.next[a, s]
-            dcost = grid.cost_gradient_factor(cost)
-            demo_grad = -(dcost[a, s][None, :] * grid.phi[:, nxt]).sum(axis=1)
-            mu = grid.visitation(pi, s0, horizon)
-            flow = pi * mu[None, :]
-            flow[:, grid.is_goal] = 0.0
-            w = flow * dcost
-            exp_grad = -(grid.phi[:, np.maximum(grid.next, 0)] * w[None]).sum(axis=(1, 2))
-            grad -= demo_grad - exp_grad
-        return nll, grad
-
     res = minimize(
-        fun,
+        objective,
         np.zeros(spec.n_features),
         jac=True,
         method="L-BFGS-B",
         options={"maxfun": max_evaluations, "maxiter": max_evaluations},
     )
-    return IrlResult(IrlModel(res.x, spec), count[0], time.perf_counter() - start, float(res.fun))
+    return IrlResult(IrlModel(res.x, spec), objective.evaluations, time.perf_counter() - start, float(res.fun))
 
 
 def irl_path_xy_cell(

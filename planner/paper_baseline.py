@@ -33,8 +33,6 @@ Where the paper is ambiguous, and what this module chooses:
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
@@ -207,16 +205,4 @@ def learn_paper(
         gradient_descent(baseline.evaluate, baseline.initial_theta(), recorder, settings.learning_rate)
     except _Stop:
         pass
-    loss, theta, ang = recorder.best
-    return LearnResult(
-        params=baseline.params(theta),
-        evaluations=len(recorder.rows),
-        seconds=time.perf_counter() - recorder.start,
-        final_error=float(loss),
-        reached_threshold=bool(loss < settings.threshold),
-        converged=recorder.reason in ("threshold", "stalled"),
-        angle_error_rad=ang,
-        supervised_cells=baseline.sup_cells,
-        curve=recorder.curve(),
-        stop_reason=recorder.reason,
-    )
+    return recorder.result(baseline.params, baseline.sup_cells)

@@ -26,8 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hfnav.planner.files import read_text
+
 __all__ = ["COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "read_demo_csv"]
 
+MAX_DEMO_BYTES = 256_000_000  # about 3 million rows: days of driving at 30 Hz
 REQUIRED = ("t_s", "x_m", "y_m", "yaw_rad")
 COLUMNS = ("t_s", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps", "v_cmd_mps", "omega_cmd_radps", "collisions")
 
@@ -86,12 +89,7 @@ def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
         two rows, or time that does not increase.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DemoCsvError(f"{path}: demonstration file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DemoCsvError(f"{path}: cannot read ({exc})") from None
+    text = read_text(path, "demonstration file", DemoCsvError, max_bytes=MAX_DEMO_BYTES)
     header, body = {}, []
     for line in text.splitlines():
         if line.startswith("#"):

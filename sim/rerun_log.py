@@ -321,10 +321,7 @@ class RunLog:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
+        (self.close if exc_type is None else self.abort)()
 
     def close(self) -> Path:
         """Flush and close the file."""

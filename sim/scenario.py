@@ -10,23 +10,21 @@ scenario file. A scenario's ``name`` names its output files, so it is a plain na
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import tomllib
-import types
-import typing
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from hfnav.planner.demos import SupervisionSettings
+from hfnav.planner.files import read_text
 from hfnav.planner.grid import OccupancyGrid
 from hfnav.planner.learn import LearnSettings
 from hfnav.sim.chair import ChairParams
 from hfnav.sim.controller import ControllerSettings
+from hfnav.sim.tables import NON_NEGATIVE, POSITIVE, FieldError, Table, TableError, read_table, validate
 
 __all__ = [
     "Box",
@@ -46,48 +44,25 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 MAX_SCENARIO_BYTES = 4_000_000
 
 
-class ScenarioError(ValueError):
+class ScenarioError(TableError):
     """A scenario file is missing or invalid. The message names the file and the problem."""
-
-
-class _FieldError(ValueError):
-    def __init__(self, name: str, problem: str):
-        super().__init__(f"{name} {problem}")
-        self.name, self.problem = name, problem
-
-
-_POSITIVE = {"check": (lambda v: v > 0, "must be > 0")}
-_NON_NEGATIVE = {"check": (lambda v: v >= 0, "must be >= 0")}
-
-
-def _validate(obj) -> None:
-    """Range checks declared in field metadata, for the scenario's own dataclasses."""
-    for f in fields(obj):
-        check = f.metadata.get("check")
-        value = getattr(obj, f.name)
-        if check is None or value is None:
-            continue
-        ok, problem = check
-        for v in value if isinstance(value, tuple) else (value,):
-            if not ok(v):
-                raise _FieldError(f.name, f"{problem}, got {value!r}")
 
 
 @dataclass(frozen=True)
 class Wall:
     from_xy_m: tuple[float, float]
     to_xy_m: tuple[float, float]
-    thickness_m: float = field(default=0.1, metadata=_POSITIVE)
-    height_m: float = field(default=1.0, metadata=_POSITIVE)
-    __post_init__ = _validate
+    thickness_m: float = field(default=0.1, metadata=POSITIVE)
+    height_m: float = field(default=1.0, metadata=POSITIVE)
+    __post_init__ = validate
 
 
 @dataclass(frozen=True)
 class Box:
     center_xy_m: tuple[float, float]
-    size_m: tuple[float, float, float] = field(metadata=_POSITIVE)
+    size_m: tuple[float, float, float] = field(metadata=POSITIVE)
     yaw_rad: float = 0.0
-    __post_init__ = _validate
+    __post_init__ = validate
 
 
 @dataclass(frozen=True)
@@ -95,18 +70,18 @@ class Model:
     urdf: str
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
-    scale: float = field(default=1.0, metadata=_POSITIVE)
-    __post_init__ = _validate
+    scale: float = field(default=1.0, metadata=POSITIVE)
+    __post_init__ = validate
 
 
 @dataclass(frozen=True)
 class Scene:
     map: Path | None = None
-    wall_height_m: float = field(default=1.0, metadata=_POSITIVE)
+    wall_height_m: float = field(default=1.0, metadata=POSITIVE)
     walls: tuple[Wall, ...] = ()
     boxes: tuple[Box, ...] = ()
     models: tuple[Model, ...] = ()
-    __post_init__ = _validate
+    __post_init__ = validate
 
     @property
     def empty(self) -> bool:
@@ -122,19 +97,19 @@ class GridSpec:
     over ``bounds_xy_m`` (default: the scene's extent plus one cell).
     """
 
-    resolution_m: float = field(default=0.1, metadata=_POSITIVE)
+    resolution_m: float = field(default=0.1, metadata=POSITIVE)
     cells: str | None = None
     origin_xy_m: tuple[float, float] = (0.0, 0.0)
     bounds_xy_m: tuple[tuple[float, float], tuple[float, float]] | None = None
-    floor_threshold_m: float = field(default=0.03, metadata=_NON_NEGATIVE)
-    inflate_m: float | None = field(default=None, metadata=_NON_NEGATIVE)
+    floor_threshold_m: float = field(default=0.03, metadata=NON_NEGATIVE)
+    inflate_m: float | None = field(default=None, metadata=NON_NEGATIVE)
 
     def __post_init__(self) -> None:
-        _validate(self)
+        validate(self)
         if self.bounds_xy_m is not None:
             (x0, y0), (x1, y1) = self.bounds_xy_m
             if not (x1 > x0 and y1 > y0):
-                raise _FieldError("bounds_xy_m", "must have xmax > xmin and ymax > ymin")
+                raise FieldError("bounds_xy_m", "must have xmax > xmin and ymax > ymin")
 
 
 @dataclass(frozen=True)
@@ -142,9 +117,9 @@ class Task:
     start_xy_m: tuple[float, float] | None = None
     start_yaw_rad: float = 0.0
     goal_xy_m: tuple[tuple[float, float], ...] = ()
-    goal_radius_m: float = field(default=0.2, metadata=_POSITIVE)
-    timeout_s: float = field(default=120.0, metadata=_POSITIVE)
-    __post_init__ = _validate
+    goal_radius_m: float = field(default=0.2, metadata=POSITIVE)
+    timeout_s: float = field(default=120.0, metadata=POSITIVE)
+    __post_init__ = validate
 
 
 @dataclass(frozen=True)
@@ -195,139 +170,6 @@ class Scenario:
         return parse_cells(self.grid.cells, self.grid, self.path)
 
 
-# -- reading tables ------------------------------------------------------------------------------
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-class _Table:
-    """Typed access to one TOML table that remembers which keys were read."""
-
-    def __init__(self, data: Any, where: str, path: Path):
-        if not isinstance(data, dict):
-            raise ScenarioError(f"{path}: [{where}] must be a table")
-        self.data, self.where, self.path, self.used = data, where, path, set()
-
-    def fail(self, key: str, problem: str) -> ScenarioError:
-        name = f"{self.where}.{key}" if self.where else key
-        return ScenarioError(f"{self.path}: '{name}' {problem}")
-
-    def get(self, key: str, default: Any = None) -> Any:
-        self.used.add(key)
-        return self.data.get(key, default)
-
-    def number(self, key: str, *, integer: bool = False) -> float | int | None:
-        value = self.get(key)
-        if value is None:
-            return None
-        if not _is_number(value):
-            raise self.fail(key, f"must be a number, got {type(value).__name__}")
-        if not math.isfinite(value):
-            raise self.fail(key, "must be finite")
-        if integer:
-            if not float(value).is_integer():
-                raise self.fail(key, f"must be a whole number, got {value}")
-            return int(value)
-        return float(value)
-
-    def vector(self, key: str, n: int, value: Any = MISSING) -> tuple[float, ...] | None:
-        value = self.get(key) if value is MISSING else value
-        if value is None:
-            return None
-        if not isinstance(value, list) or len(value) != n:
-            raise self.fail(key, f"must be a list of {n} numbers, got {value!r}")
-        if not all(_is_number(v) and math.isfinite(v) for v in value):
-            raise self.fail(key, f"must hold {n} finite numbers, got {value!r}")
-        return tuple(float(v) for v in value)
-
-    def vectors(self, key: str, n: int, *, min_count: int = 1) -> tuple[tuple[float, ...], ...] | None:
-        value = self.get(key)
-        if value is None:
-            return None
-        if not isinstance(value, list) or len(value) < min_count:
-            raise self.fail(key, f"must be a list of at least {min_count} [{', '.join('x' * n)}] lists")
-        return tuple(self.vector(key, n, v) for v in value)
-
-    def string(self, key: str, *, choices=None) -> str | None:
-        value = self.get(key)
-        if value is None:
-            return None
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {type(value).__name__}")
-        if "\x00" in value:
-            raise self.fail(key, "must not contain a NUL character")
-        if choices is not None and value not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)}, got '{value}'")
-        return value
-
-    def boolean(self, key: str) -> bool | None:
-        value = self.get(key)
-        if value is not None and not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, got {value!r}")
-        return value
-
-    def table(self, key: str) -> _Table:
-        return _Table(self.get(key, {}), f"{self.where}.{key}" if self.where else key, self.path)
-
-    def tables(self, key: str) -> list[_Table]:
-        value = self.get(key, [])
-        if not isinstance(value, list):
-            raise self.fail(key, "must be an array of tables ([[...]])")
-        name = f"{self.where}.{key}" if self.where else key
-        return [_Table(v, f"{name}[{i}]", self.path) for i, v in enumerate(value)]
-
-    def done(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            prefix = f"{self.where}." if self.where else ""
-            raise ScenarioError(f"{self.path}: unknown key '{prefix}{unknown[0]}'")
-
-
-def _value(table: _Table, name: str, kind) -> Any:
-    """Read one key by the field's type; ``MISSING`` for types the caller handles itself."""
-    args = [a for a in typing.get_args(kind) if a is not type(None)]
-    if typing.get_origin(kind) in (typing.Union, types.UnionType) and len(args) == 1:
-        kind = args[0]  # an optional value: X | None
-    if kind is bool:
-        return table.boolean(name)
-    if kind is int:
-        return table.number(name, integer=True)
-    if kind is float:
-        return table.number(name)
-    if kind is str:
-        return table.string(name)
-    if typing.get_origin(kind) is tuple and all(a is float for a in typing.get_args(kind)):
-        return table.vector(name, len(typing.get_args(kind)))
-    return MISSING
-
-
-def read_table(cls, table: _Table, *, given: dict | None = None):
-    """Fill the frozen dataclass ``cls`` from ``table``: each field read by its type, its default
-    (from the dataclass) where the key is absent, ``given`` for fields read by the caller."""
-    kwargs = dict(given or {})
-    hints = typing.get_type_hints(cls)
-    for f in fields(cls):
-        if f.name in kwargs:
-            continue
-        value = _value(table, f.name, hints[f.name])
-        if value is MISSING:
-            continue
-        if value is None:
-            if f.default is MISSING and f.default_factory is MISSING:
-                raise ScenarioError(f"{table.path}: '{table.where}' needs {f.name}")
-            continue
-        kwargs[f.name] = value
-    table.done()
-    try:
-        return cls(**kwargs)
-    except _FieldError as exc:
-        raise table.fail(exc.name, exc.problem) from None
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{table.path}: [{table.where}] {exc}") from None
-
-
 def parse_cells(text: str, spec: GridSpec, path: Path) -> tuple[OccupancyGrid, np.ndarray]:
     lines = [ln.strip() for ln in text.strip().splitlines() if ln.strip()]
     if not lines:
@@ -348,23 +190,14 @@ def parse_cells(text: str, spec: GridSpec, path: Path) -> tuple[OccupancyGrid, n
 
 
 def _read_toml(path: Path) -> dict:
+    text = read_text(path, "scenario file", ScenarioError, max_bytes=MAX_SCENARIO_BYTES)
     try:
-        if not path.is_file():
-            if not path.exists():
-                raise ScenarioError(f"{path}: scenario file not found")
-            raise ScenarioError(f"{path}: not a regular file")
-        if path.stat().st_size > MAX_SCENARIO_BYTES:
-            raise ScenarioError(f"{path}: larger than {MAX_SCENARIO_BYTES // 1_000_000} MB; not a scenario file")
-        return tomllib.loads(path.read_text())
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not a text file") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
-def _scene(s: _Table, base: Path) -> Scene:
+def _scene(s: Table, base: Path) -> Scene:
     walls = tuple(read_table(Wall, t) for t in s.tables("walls"))
     boxes = tuple(read_table(Box, t) for t in s.tables("boxes"))
     models = []
@@ -382,7 +215,7 @@ def _scene(s: _Table, base: Path) -> Scene:
     return scene
 
 
-def _task(t: _Table) -> Task:
+def _task(t: Table) -> Task:
     goal = t.get("goal_xy_m")
     if goal is not None and isinstance(goal, list) and goal and isinstance(goal[0], list):
         goals = t.vectors("goal_xy_m", 2)
@@ -391,7 +224,7 @@ def _task(t: _Table) -> Task:
     return read_table(Task, t, given={"goal_xy_m": goals})
 
 
-def _demos(top: _Table, base: Path) -> tuple[Demo, ...]:
+def _demos(top: Table, base: Path) -> tuple[Demo, ...]:
     demos = []
     for d in top.tables("demos"):
         file = d.string("file")
@@ -405,7 +238,7 @@ def _demos(top: _Table, base: Path) -> tuple[Demo, ...]:
 
 
 def _load(path: Path) -> Scenario:
-    top = _Table(_read_toml(path), "", path)
+    top = Table(_read_toml(path), "", path, ScenarioError)
     base = path.parent
     name = top.string("name")
     if not name:

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hfnav.planner.files import read_text
+
 __all__ = [
     "GamepadInput",
     "GuiInput",
@@ -78,12 +80,7 @@ class KeyLatch:
 def parse_script(path: str | os.PathLike) -> list[tuple[float, str, tuple]]:
     """Read a script file into ``(t_s, command, args)`` sorted by time."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ScriptError(f"{path}: script file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScriptError(f"{path}: cannot read ({exc})") from None
+    text = read_text(path, "script file", ScriptError, max_bytes=16_000_000)
     out = []
     last = -math.inf
     for n, raw in enumerate(text.splitlines(), start=1):

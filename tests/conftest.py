@@ -30,6 +30,15 @@ def random_problem(rng: np.random.Generator, *, rows=None, cols=None, density=No
     return occ, goal, params
 
 
+def split_grid() -> tuple[np.ndarray, np.ndarray]:
+    """A 5x9 grid cut in two by a wall in column 4, with its goal at (2, 1) on the left."""
+    occ = np.zeros((5, 9), bool)
+    occ[:, 4] = True
+    goal = np.zeros_like(occ)
+    goal[2, 1] = True
+    return occ, goal
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)

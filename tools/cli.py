@@ -89,12 +89,13 @@ def _input_errors() -> tuple[type[BaseException], ...]:
     from hfnav.sim.demo_csv import DemoCsvError
     from hfnav.sim.planning import TaskError
     from hfnav.sim.scenario import ScenarioError
+    from hfnav.sim.tables import TableError
     from hfnav.sim.teleop import ScriptError
     from hfnav.tools.common import InputError
 
     return (
         InputError, ScenarioError, TaskError, DemoCsvError, DemoError, MapFormatError,
-        ProfileError, LearningError, UnreachableError, FileExistsError, ScriptError,
+        ProfileError, LearningError, UnreachableError, FileExistsError, ScriptError, TableError,
     )  # fmt: skip
 
 

@@ -15,6 +15,7 @@ __all__ = [
     "check_writable_dir",
     "finite_float",
     "non_negative_float",
+    "number_type",
     "positive_float",
     "positive_int",
     "seed",
@@ -83,47 +84,29 @@ def check_writable_dir(path: str | os.PathLike) -> Path:
 # -- argument types: every number is checked where it is parsed ------------------------------
 
 
-def finite_float(text: str) -> float:
-    """A finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got '{text}'")
-    return value
+def number_type(kind: type, ok, problem: str, name: str):
+    """An argparse type: ``kind(text)``, finite, and ``ok(value)``; else ``problem``."""
+
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'a whole number' if kind is int else 'a number'}, got '{text}'"
+            ) from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be finite, got '{text}'")
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{problem}, got {text}")
+        return value
+
+    convert.__name__ = name
+    return convert
 
 
-def positive_float(text: str) -> float:
-    value = finite_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    value = finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
-
-
-def seed(text: str) -> int:
-    """A seed for ``numpy.random.default_rng``: a whole number from 0 to 2**63 - 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 2**63 - 1, got {text}")
-    return value
+finite_float = number_type(float, lambda v: True, "", "finite_float")
+positive_float = number_type(float, lambda v: v > 0, "must be > 0", "positive_float")
+non_negative_float = number_type(float, lambda v: v >= 0, "must be >= 0", "non_negative_float")
+positive_int = number_type(int, lambda v: v >= 1, "must be >= 1", "positive_int")
+# A seed for numpy.random.default_rng.
+seed = number_type(int, lambda v: 0 <= v < 2**63, "must be between 0 and 2**63 - 1", "seed")

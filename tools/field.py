@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -12,15 +11,10 @@ from hfnav.planner.field import SorSettings, solve_field
 from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
 from hfnav.planner.policy import validity
 from hfnav.planner.profile import load_profile
-from hfnav.tools.common import InputError, finite_float, non_negative_float, positive_float, positive_int
+from hfnav.tools.common import InputError, finite_float, non_negative_float, number_type, positive_float, positive_int
 from hfnav.tools.output import OutputSet
 
-
-def _relaxation(text: str) -> float:
-    value = finite_float(text)
-    if not 0 < value < 2:
-        raise argparse.ArgumentTypeError(f"must be in (0, 2), got {text}")
-    return value
+_relaxation = number_type(float, lambda v: 0 < v < 2, "must be in (0, 2)", "relaxation")
 
 
 def add_parser(sub, **kw) -> None:

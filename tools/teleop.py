@@ -7,7 +7,10 @@ The recording is written tick by tick under a temporary name and moved into plac
 
 from __future__ import annotations
 
+import os
+import socket
 import sys
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +36,29 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--seed", type=seed, default=0, help="recorded in the header (the simulation is deterministic)")
     p.add_argument("--max-duration-s", type=positive_float, default=600.0, metavar="S", help="end after this long")
     p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
+
+
+def live_address(url: str | None) -> str | None:
+    """``url`` if a Rerun viewer answers there within 2 s; otherwise one warning and None."""
+    if url is None:
+        return None
+    parsed = urllib.parse.urlparse(url.removeprefix("rerun+"))
+    try:
+        host, port = parsed.hostname, parsed.port
+    except ValueError:
+        host = port = None
+    if parsed.scheme not in ("http", "https") or not host or not port:
+        raise InputError(f"--live: '{url}' is not a Rerun viewer address (expected rerun+http://HOST:PORT/proxy)")
+    try:
+        socket.create_connection((host, port), timeout=2.0).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        print(
+            f"hfnav teleop: warning: no Rerun viewer answers at {url} ({reason}); recording to disk only",
+            file=sys.stderr,
+        )
+        return None
+    return url
 
 
 def _source(kind: str, scenario, world):
@@ -62,8 +88,11 @@ def main(args) -> int:
         raise InputError("--input terminal needs a terminal on standard input; use --input script:FILE when scripted")
     if not (kind.startswith("script:") or kind in ("terminal", "gui", "gamepad")):
         raise InputError(f"--input must be terminal, gui, gamepad or script:FILE, got '{kind}'")
+    if kind == "gui" and not os.environ.get("DISPLAY"):
+        raise InputError("--input gui needs a display (DISPLAY is not set); use --input terminal over ssh")
     if scenario.task.start_xy_m is None:
         raise InputError(f"{scenario.path}: teleop needs [task] start_xy_m")
+    live = live_address(args.live)
     script = ScriptInput(Path(kind[len("script:") :])) if kind.startswith("script:") else None
     inputs = [scenario.path, script.path if script else None]
     interrupted = None
@@ -98,7 +127,7 @@ def main(args) -> int:
             if interactive:
                 sys.stderr.write("keys: w/up faster, s/down slower, a/left and d/right turn, space stop, q quit\n")
             result = None
-            with RunLog(rrd_tmp, recording_name=f"teleop-{scenario.name}", live_url=args.live) as log:
+            with RunLog(rrd_tmp, recording_name=f"teleop-{scenario.name}", live_url=live) as log:
                 log.log_map(problem.grid, problem.cspace)
                 log.log_scene(world.boxes)
                 log.log_chair_shape("teleop", scenario.chair)

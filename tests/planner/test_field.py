@@ -11,7 +11,7 @@ from hfnav.planner.field import (
     weight_derivatives,
     weights,
 )
-from tests.conftest import random_problem
+from tests.conftest import random_problem, split_grid
 
 
 def test_weights_are_eq2_and_sum_to_one(rng):
@@ -153,10 +153,7 @@ def test_peeling_stays_exact_far_below_float64():
 
 
 def test_unreachable_cells_are_marked():
-    occ = np.zeros((5, 9), bool)
-    occ[:, 4] = True
-    goal = np.zeros_like(occ)
-    goal[2, 1] = True
+    occ, goal = split_grid()
     reach = goal_connected(occ, goal)
     assert reach[:, :4].all() and not reach[:, 5:].any()
     f = solve_field(occ, goal)

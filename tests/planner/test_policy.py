@@ -10,7 +10,7 @@ from hfnav.planner.policy import (
     segment_cells,
     validity,
 )
-from tests.conftest import random_problem
+from tests.conftest import random_problem, split_grid
 
 
 def _assert_path_ok(f, res):
@@ -70,10 +70,7 @@ def test_validity_pointer_doubling_matches_chain_following(rng):
 
 
 def test_unreachable_and_blocked_starts_raise():
-    occ = np.zeros((5, 9), bool)
-    occ[:, 4] = True
-    goal = np.zeros_like(occ)
-    goal[2, 1] = True
+    occ, goal = split_grid()
     f = solve_field(occ, goal)
     with pytest.raises(UnreachableError, match="not connected"):
         extract_path(f, (7.0, 2.0))

@@ -10,6 +10,8 @@ from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from tests.conftest import SCENARIOS
 
+pytestmark = pytest.mark.slow  # simulation-heavy: `make test-fast` leaves these out
+
 INDOOR = ("apartment", "office", "lounge", "gallery")
 
 

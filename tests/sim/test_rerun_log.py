@@ -48,6 +48,7 @@ def hfnav(*args):
     return proc
 
 
+@pytest.mark.slow
 def test_run_recording_has_map_fields_paths_world_control_and_learning(tmp_path):
     hfnav("run", SCENARIOS / "lounge.toml", "--out", tmp_path)
     rrd = tmp_path / "lounge.rrd"

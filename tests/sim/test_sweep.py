@@ -3,8 +3,12 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from hfnav.sim.sweep import aggregate, plan_tasks, run_sweep
 from tests.conftest import ROOT, SCENARIOS
+
+pytestmark = pytest.mark.slow  # simulation-heavy: `make test-fast` leaves these out
 
 SCEN = [str(SCENARIOS / "gallery.toml"), str(SCENARIOS / "lounge.toml")]
 

@@ -23,6 +23,12 @@ def _env():
     return dict(os.environ)
 
 
+def teleop_argv(out, source: str) -> list[str]:
+    """The command line of a recording of the gallery scenario into ``out``."""
+    cmd = ["teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", source]
+    return [sys.executable, "-m", "hfnav.tools.cli", *cmd]
+
+
 def test_key_latch_steps_and_stops():
     latch = KeyLatch()
     for k in ("w", "up", "w", "a", "left", "d"):
@@ -44,26 +50,13 @@ def test_script_errors_name_file_and_line(tmp_path):
         parse_script(p)
 
 
+@pytest.mark.slow
 def test_terminal_teleop_through_a_pty(tmp_path):
     out = tmp_path / "demo.csv"
     pid, fd = pty.fork()
     if pid == 0:  # the child: hfnav teleop on the pty's terminal
         os.chdir(ROOT)
-        os.execve(
-            sys.executable,
-            [
-                sys.executable,
-                "-m",
-                "hfnav.tools.cli",
-                "teleop",
-                str(SCENARIOS / "gallery.toml"),
-                "--out",
-                str(out),
-                "--input",
-                "terminal",
-            ],
-            _env(),
-        )
+        os.execve(sys.executable, teleop_argv(out, "terminal"), _env())
     try:
         deadline = time.time() + 60
         buf = b""
@@ -101,7 +94,7 @@ def _recording(tmp_path, out):
     script = tmp_path / "long.script"
     script.write_text("0.0 set 0.4 0.0\n200.0 quit\n")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", f"script:{script}"],
+        teleop_argv(out, f"script:{script}"),
         cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     deadline = time.time() + 60
@@ -114,6 +107,7 @@ def _recording(tmp_path, out):
     raise AssertionError("the recording did not start")
 
 
+@pytest.mark.slow
 def test_interrupted_recording_is_kept_and_a_killed_one_still_loads(tmp_path):
     # SIGTERM ends the recording like q: both files move into place, no temporary file stays.
     out = tmp_path / "term" / "demo.csv"
@@ -142,17 +136,7 @@ def test_existing_recording_is_not_overwritten(tmp_path):
     out.write_text("keep me")
     script = tmp_path / "s.script"
     script.write_text("0.0 set 0.0 0.0\n0.5 quit\n")
-    args = [
-        sys.executable,
-        "-m",
-        "hfnav.tools.cli",
-        "teleop",
-        str(SCENARIOS / "gallery.toml"),
-        "--out",
-        str(out),
-        "--input",
-        f"script:{script}",
-    ]
+    args = teleop_argv(out, f"script:{script}")
     proc = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL)
     assert proc.returncode == 2 and "--force" in proc.stderr
     assert out.read_text() == "keep me"
@@ -165,6 +149,7 @@ def test_existing_recording_is_not_overwritten(tmp_path):
     assert read_demo_csv(out).t_s[0] == 0.0
 
 
+@pytest.mark.slow
 def test_script_demo_feeds_learn_and_run(tmp_path):
     """Script input -> recorded CSV -> learn -> the learned chair reproduces it within 0.25 m."""
     script = tmp_path / "s.script"
@@ -172,7 +157,7 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     script.write_text((SCENARIOS / "demos" / "gallery_wall_follow.script").read_text())
     csv = tmp_path / "demo.csv"
     proc = subprocess.run(
-        [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "gallery.toml"), "--out", str(csv), "--input", f"script:{script}"],
+        teleop_argv(csv, f"script:{script}"),
         cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr

@@ -2,6 +2,8 @@ import pytest
 
 from hfnav.sim.transfer import evaluate_pair, load_pairs
 
+pytestmark = pytest.mark.slow  # simulation-heavy: `make test-fast` leaves these out
+
 PAIRS = {p.name: p for p in load_pairs()}
 
 

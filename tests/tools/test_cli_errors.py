@@ -152,6 +152,7 @@ def test_teleop_refuses_a_terminal_it_does_not_have(tmp_path):
     assert not (tmp_path / "d.csv").exists()
 
 
+@pytest.mark.slow
 def test_exit_codes_success_and_failed_task(tmp_path):
     ok = hfnav("run", SCENARIOS / "paper_five_goals.toml", "--out", tmp_path / "o", "--no-learn")
     assert ok.returncode == 0, ok.stderr

@@ -1,0 +1,80 @@
+"""What the commands do for a user: refusals that explain, figures, tables, recorded settings."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hfnav.planner.grid import OccupancyGrid, save_ros_map
+from hfnav.sim.planning import build_problem
+from hfnav.sim.scenario import load_scenario
+from hfnav.tools import bench
+from tests.conftest import SCENARIOS
+from tests.tools.test_cli_errors import GRID, assert_bad_input, hfnav
+
+DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,3.5,1.5,0\n2,3.5,4.5,0\n"
+
+
+def test_a_demonstration_that_stops_short_of_the_goal_is_refused_naming_the_distance(tmp_path):
+    (tmp_path / "demo.csv").write_text(DEMO)
+    (tmp_path / "tiny.toml").write_text(GRID + '\n[[demos]]\nfile = "demo.csv"\n')
+    out = tmp_path / "p.npz"
+    proc = hfnav("learn", tmp_path / "tiny.toml", "--out", out)
+    # It ends at (3.5, 4.5) m; the goal cell's centre is (7.5, 2.5) m: 4.47 m away.
+    assert_bad_input(proc, "demo.csv", "ends 4.47 m from the nearest goal", "--accept-incomplete")
+    assert not out.exists()
+    proc = hfnav("learn", tmp_path / "tiny.toml", "--out", out, "--accept-incomplete")
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" in proc.stderr and "4.47 m" in proc.stderr and out.exists()
+
+
+def test_field_draws_a_figure(tmp_path):
+    occ = np.zeros((20, 30), bool)
+    occ[5:15, 12] = True
+    save_ros_map(OccupancyGrid(occ, 0.1), tmp_path / "m.yaml")
+    png = tmp_path / "f.png"
+    proc = hfnav("field", tmp_path / "m.yaml", "--goal-xy-m", "2.5", "1.0", "--png", png, "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["png"] == str(png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_run_table_names_the_end_reason_and_the_inflation_used(tmp_path):
+    text = (SCENARIOS / "paper_five_goals.toml").read_text().replace("timeout_s = 120.0", "timeout_s = 2.0")
+    (tmp_path / "short.toml").write_text(text)
+    proc = hfnav("run", tmp_path / "short.toml", "--out", tmp_path / "o", "--no-learn")
+    assert proc.returncode == 1
+    header, row = proc.stdout.splitlines()[1:3]
+    assert "end" in header.split() and "timeout" in row.split()
+    report = json.loads((tmp_path / "o" / "paper_five_goals.json").read_text())
+    assert report["episodes"][0]["end_reason"] == "timeout" and report["grid"]["inflation_m"] == 0.0
+
+
+def test_an_explicit_zero_inflation_is_the_one_used_and_reported(tmp_path):
+    text = (SCENARIOS / "gallery.toml").read_text().replace("[grid]\n", "[grid]\ninflate_m = 0.0\n", 1)
+    text = text.replace('file = "demos/', f'file = "{SCENARIOS}/demos/')
+    (tmp_path / "g.toml").write_text(text)
+    problem = build_problem(load_scenario(tmp_path / "g.toml"))
+    assert problem.inflation_m == 0.0
+    np.testing.assert_array_equal(problem.cspace.occupied, problem.grid.occupied)
+    assert build_problem(load_scenario(SCENARIOS / "gallery.toml")).inflation_m == pytest.approx(0.38)
+
+
+def test_bench_sections_draw_from_the_seed(monkeypatch):
+    seen = {}
+
+    def record(key):
+        def section(quick, rng, say):
+            seen.setdefault(key, []).append(rng.integers(1 << 62))
+            return []
+
+        return section
+
+    for key in ("bench_learner", "bench_learner_scale", "bench_solver", "bench_sim"):
+        monkeypatch.setattr(bench.sections, key, record(key))
+    monkeypatch.setattr("hfnav.sim.transfer.bench_transfer", lambda quick, say: [])
+    for s in (0, 0, 1):
+        bench.run_bench(True, s, say=lambda _: None)
+    for draws in seen.values():
+        assert draws[0] == draws[1] != draws[2]  # the same seed repeats, another seed differs
+    assert len({draws[0] for draws in seen.values()}) == 4  # each section its own stream

@@ -1,0 +1,42 @@
+"""The README's commands parse and name files that exist (the full paste-through is CI's smoke run)."""
+
+import re
+import shlex
+
+import pytest
+
+from hfnav.tools.cli import build_parser
+from tests.conftest import ROOT
+
+
+def readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+    lines = [ln.split("  #")[0].strip() for b in blocks for ln in b.splitlines()]
+    return [ln for ln in lines if ln.startswith(".venv/bin/hfnav ")]
+
+
+def test_the_readme_shows_every_command():
+    used = {shlex.split(c)[1] for c in readme_commands()}
+    assert used == {"scenarios", "run", "learn", "field", "sweep", "bench", "teleop"}
+
+
+@pytest.mark.parametrize("line", readme_commands())
+def test_readme_command_parses_and_its_inputs_exist(line):
+    argv = shlex.split(line)[1:]
+    build_parser().parse_args(argv)  # exits (failing the test) on a usage error
+    for arg in argv:
+        path = arg.removeprefix("script:")
+        if path.startswith(("scenarios/", "docs/")):
+            assert (ROOT / path).exists(), path
+
+
+def test_readme_outputs_do_not_collide():
+    outs = []
+    for line in readme_commands():
+        argv = shlex.split(line)
+        if "--out" in argv:
+            out = argv[argv.index("--out") + 1]
+            outs.append(out if argv[1] != "run" else None)  # run writes NAME.* into a folder
+    outs = [o for o in outs if o]
+    assert len(outs) == len(set(outs)), outs
