@@ -237,7 +237,21 @@ def _demos(top: Table, base: Path) -> tuple[Demo, ...]:
     return tuple(demos)
 
 
-def _load(path: Path) -> Scenario:
+def _scene_from(s: Table, base: Path, seen: tuple[Path, ...]) -> Scenario | None:
+    """The scenario whose scene ``[scene] from = "other.toml"`` names (same building, another task)."""
+    source = s.string("from")
+    if source is None:
+        return None
+    if set(s.data) != {"from"}:
+        raise s.fail("from", "takes the whole scene from another scenario file; give no other [scene] keys")
+    other = (base / source).resolve()
+    if other in seen or len(seen) > 8:
+        raise s.fail("from", f"forms a loop of scenario files through {other}")
+    return _load(other, seen)
+
+
+def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
+    seen = (*seen, path.resolve())
     top = Table(_read_toml(path), "", path, ScenarioError)
     base = path.parent
     name = top.string("name")
@@ -248,12 +262,18 @@ def _load(path: Path) -> Scenario:
             f"{path}: 'name' must be a plain name of letters, digits, '_', '.' and '-' (at most 100, "
             f"not starting with '.' or '-'); it names the output files, got {name[:120]!r}"
         )
-    scene = _scene(top.table("scene"), base)
+    s = top.table("scene")
+    source = _scene_from(s, base, seen)
+    scene = source.scene if source is not None else _scene(s, base)
     g = top.table("grid")
     bounds = g.vectors("bounds_xy_m", 2, min_count=2)
     if bounds is not None and len(bounds) != 2:
         raise g.fail("bounds_xy_m", "must be [[xmin, ymin], [xmax, ymax]]")
-    grid = read_table(GridSpec, g, given={"bounds_xy_m": bounds})
+    if source is not None and "grid" not in top.data:
+        grid = source.grid
+        g.done()
+    else:
+        grid = read_table(GridSpec, g, given={"bounds_xy_m": bounds})
     if grid.cells is None and scene.empty:
         raise ScenarioError(f"{path}: give either [grid] cells or a [scene] with a map, walls, boxes or models")
     lt = top.table("learn")

@@ -78,3 +78,18 @@ def test_missing_file_and_missing_map(tmp_path):
     text = MINIMAL.replace("[[scene.walls]]", '[scene]\nmap = "missing.yaml"\n[[scene.walls]]')
     with pytest.raises(ScenarioError, match="missing.yaml"):
         load_scenario(write(tmp_path, text))
+
+
+def test_a_scenario_can_take_its_scene_from_another(tmp_path):
+    sc = load_scenario(SCENARIOS / "office_return.toml")
+    office = load_scenario(SCENARIOS / "office.toml")
+    assert sc.scene == office.scene and sc.grid == office.grid
+    assert sc.task.start_xy_m == (13.6, 6.6) and sc.task.goal_xy_m == ((1.0, 4.0),)
+    # No other scene keys beside it, and no loops.
+    path = write(tmp_path, '[scene]\nfrom = "b.toml"\nwall_height_m = 2.0\n', "a.toml")
+    with pytest.raises(ScenarioError, match="give no other"):
+        load_scenario(write(tmp_path, 'name = "a"\n' + path.read_text(), "a.toml"))
+    write(tmp_path, 'name = "b"\n[scene]\nfrom = "a.toml"\n', "b.toml")
+    write(tmp_path, 'name = "a"\n[scene]\nfrom = "b.toml"\n', "a.toml")
+    with pytest.raises(ScenarioError, match="loop"):
+        load_scenario(tmp_path / "a.toml")
