@@ -22,7 +22,15 @@ from scipy.spatial import cKDTree
 
 from hfnav.planner.grid import in_bounds, segment_cells, xy_cell_to_ij
 
-__all__ = ["DemoError", "Supervision", "SupervisionSettings", "densify", "first_crossing", "supervision_from_demos"]
+__all__ = [
+    "DemoError",
+    "Supervision",
+    "SupervisionSettings",
+    "densify",
+    "first_crossing",
+    "supervision_from_demos",
+    "with_background",
+]
 
 
 class DemoError(ValueError):
@@ -218,3 +226,25 @@ def supervision_from_demos(
     if len(cells) == 0:
         raise DemoError("the demonstrations cover no free non-goal cell")
     return Supervision(cells, direction, np.ones(len(cells)), on_path)
+
+
+def with_background(sup: Supervision, cells: np.ndarray, direction: np.ndarray, weight: float) -> Supervision:
+    """``sup`` plus target ``direction`` (k, 2) at ``cells`` (k,) it does not supervise, each with ``weight``.
+
+    Used to supervise the rest of a map lightly with the generic field's own directions, so that
+    a model fitted to a demonstration behaves as usual where the demonstration says nothing.
+    """
+    cells = np.asarray(cells)
+    fresh = ~np.isin(cells, sup.cells)
+    norm = np.hypot(*np.asarray(direction, float)[fresh].T)
+    keep = norm > 1e-9
+    add_cells = cells[fresh][keep]
+    add_dir = np.asarray(direction, float)[fresh][keep] / norm[keep, None]
+    all_cells = np.concatenate([sup.cells, add_cells])
+    order = np.argsort(all_cells, kind="stable")
+    return Supervision(
+        all_cells[order],
+        np.concatenate([sup.direction, add_dir])[order],
+        np.concatenate([sup.weight, np.full(len(add_cells), float(weight))])[order],
+        np.concatenate([sup.on_path, np.zeros(len(add_cells), bool)])[order],
+    )

@@ -50,6 +50,7 @@ __all__ = [
     "SorSettings",
     "assemble",
     "check_problem",
+    "relax_sor",
     "goal_connected",
     "solve_field",
     "weight_derivatives",
@@ -360,7 +361,12 @@ def _solve_direct_phi(occupied, goal, w) -> np.ndarray:
     return phi
 
 
-def _solve_sor(occupied, goal, w, settings: SorSettings, initial=None) -> tuple[np.ndarray, int, bool]:
+def relax_sor(occupied, goal, w, settings: SorSettings, initial=None) -> tuple[np.ndarray, int, bool]:
+    """The paper's red-black SOR in its convention (obstacles and border 1, goals 0).
+
+    ``w`` (4, rows, cols) are the weights; ``initial`` (rows, cols) warm-starts the free cells.
+    Returns the potential phi (rows, cols), the sweeps run and whether it converged.
+    """
     rows, cols = occupied.shape
     phi = np.ones((rows + 2, cols + 2))
     inner = phi[1:-1, 1:-1]
@@ -432,7 +438,7 @@ def solve_field(
         if method == "direct-phi":
             phi = _solve_direct_phi(occupied, goal, w)
         else:
-            phi, rounds, converged = _solve_sor(occupied, goal, w, sor or SorSettings())
+            phi, rounds, converged = relax_sor(occupied, goal, w, sor or SorSettings())
         with np.errstate(divide="ignore"):
             log_u = np.where(reachable, np.log1p(-np.minimum(phi, 1.0)), -np.inf)
     seconds = time.perf_counter() - start

@@ -28,14 +28,16 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from hfnav.planner.files import read_text
+from hfnav.planner.files import check_input_file, read_text
 
 __all__ = [
     "MapFormatError",
     "OccupancyGrid",
+    "RosMap",
     "in_bounds",
     "load_epic_png",
     "load_ros_map",
+    "read_ros_map",
     "save_ros_map",
     "segment_cells",
     "xy_cell_to_ij",
@@ -206,15 +208,36 @@ class OccupancyGrid:
         return np.where(self.occupied, 0.0, np.maximum(centre_dist - 0.5, 0.0) * self.resolution_m)
 
 
-def _read_grey_image(path: Path) -> np.ndarray:
+MAX_MAP_PIXELS = 100_000_000  # 10,000 x 10,000: a 500 m x 500 m floor at 5 cm
+
+
+def _read_grey_image(path: Path, *, max_pixels: int = MAX_MAP_PIXELS) -> np.ndarray:
+    """An image as 8-bit grey (rows, cols), top row first.
+
+    8-bit grey, palette, RGB(A) and 1-bit images convert to grey; 16- and 32-bit integer grey
+    images are scaled so that their full range maps to 0-255 (0 stays 0, the maximum becomes
+    255); floating-point images are refused, as is any image over ``max_pixels``.
+    """
     from PIL import Image, UnidentifiedImageError
 
+    check_input_file(path, "map image", MapFormatError, max_bytes=2_000_000_000)
     try:
         with Image.open(path) as img:
+            width, height = img.size
+            if width * height > max_pixels:
+                raise MapFormatError(f"{path}: {width}x{height} pixels, more than the {max_pixels:,} a map may have")
+            if img.mode in ("I;16", "I;16B", "I;16L", "I;16N", "I"):
+                raw = np.asarray(img).astype(np.int64)
+                top = 65535 if img.mode.startswith("I;16") or raw.max(initial=0) <= 65535 else 2**31 - 1
+                if raw.min(initial=0) < 0:
+                    raise MapFormatError(f"{path}: a {img.mode} image with negative values is not a map")
+                return np.round(raw * (255 / top)).astype(np.uint8)
+            if img.mode == "F":
+                raise MapFormatError(f"{path}: a floating-point image is not a map image (use 8- or 16-bit grey)")
             return np.asarray(img.convert("L"), dtype=np.uint8)
-    except FileNotFoundError:
-        raise MapFormatError(f"{path}: map image not found") from None
-    except (UnidentifiedImageError, OSError) as exc:
+    except MapFormatError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
         raise MapFormatError(f"{path}: cannot read the map image ({exc})") from None
 
 
@@ -234,13 +257,62 @@ def load_epic_png(path: str | os.PathLike, *, resolution_m: float = 1.0) -> tupl
     return grid, np.ascontiguousarray(img == 255)
 
 
-def load_ros_map(yaml_path: str | os.PathLike) -> OccupancyGrid:
+@dataclass(frozen=True)
+class RosMap:
+    """A ROS map_server map as read, before any choice about its unknown cells.
+
+    Attributes
+    ----------
+    occupancy : ndarray of float, shape (rows, cols)
+        map_server's ``p`` per cell (0 free to 1 occupied), row 0 at the bottom.
+    resolution_m, origin_xy_m, occupied_thresh, free_thresh, negate
+        As in the YAML.
+    path : Path
+        The YAML file.
+    """
+
+    occupancy: np.ndarray
+    resolution_m: float
+    origin_xy_m: tuple[float, float]
+    occupied_thresh: float
+    free_thresh: float
+    negate: int
+    path: Path
+
+    @property
+    def occupied(self) -> np.ndarray:
+        return self.occupancy > self.occupied_thresh
+
+    @property
+    def free(self) -> np.ndarray:
+        return self.occupancy < self.free_thresh
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """Cells map_server's trinary mode calls unknown: neither free nor occupied."""
+        return ~self.occupied & ~self.free
+
+    def grid(self, *, unknown_is_obstacle: bool = True) -> OccupancyGrid:
+        """The occupancy grid; ``meta["unknown"]`` holds the unknown cells."""
+        blocked = ~self.free if unknown_is_obstacle else self.occupied
+        meta = {"source": str(self.path), "unknown": self.unknown, "unknown_is_obstacle": unknown_is_obstacle}
+        return OccupancyGrid(blocked, self.resolution_m, self.origin_xy_m, meta)
+
+
+def _yaml_number(doc: dict, key: str, path: Path, default=None) -> float:
+    value = doc.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MapFormatError(f"{path}: '{key}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
     """Read a ROS map_server map: a YAML file and the PGM or PNG image it names.
 
-    Follows map_server's ``trinary`` mode: with ``negate: 0`` a pixel's occupancy is
-    ``p = (255 - value) / 255``; ``p > occupied_thresh`` is an obstacle, ``p < free_thresh``
-    free, and the band between (unknown) is treated as an obstacle, the safe choice for a
-    planner. The origin's yaw must be 0.
+    Follows map_server: with ``negate: 0`` a pixel's occupancy is ``p = (255 - value) / 255``
+    (``value / 255`` with ``negate: 1``); ``p > occupied_thresh`` is occupied, ``p < free_thresh``
+    free, and the band between unknown. Values are type-checked strictly (a quoted number is
+    refused). The origin's yaw must be 0.
     """
     import yaml
 
@@ -255,39 +327,42 @@ def load_ros_map(yaml_path: str | os.PathLike) -> OccupancyGrid:
     for key in ("image", "resolution", "origin"):
         if key not in doc:
             raise MapFormatError(f"{yaml_path}: missing key '{key}'")
-    try:
-        resolution_m = float(doc["resolution"])
-        origin = [float(v) for v in doc["origin"]]
-        negate = int(doc.get("negate", 0))
-        occupied_thresh = float(doc.get("occupied_thresh", 0.65))
-        free_thresh = float(doc.get("free_thresh", 0.196))
-    except (TypeError, ValueError) as exc:
-        raise MapFormatError(f"{yaml_path}: bad value ({exc})") from None
-    if not (math.isfinite(resolution_m) and resolution_m > 0):
+    resolution_m = _yaml_number(doc, "resolution", yaml_path)
+    occupied_thresh = _yaml_number(doc, "occupied_thresh", yaml_path, 0.65)
+    free_thresh = _yaml_number(doc, "free_thresh", yaml_path, 0.196)
+    negate = doc.get("negate", 0)
+    origin = doc["origin"]
+    if resolution_m <= 0:
         raise MapFormatError(f"{yaml_path}: resolution must be positive, got {doc['resolution']}")
-    if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
-        raise MapFormatError(f"{yaml_path}: origin must be [x, y, yaw], got {doc['origin']}")
+    if not (isinstance(origin, list) and len(origin) == 3 and all(_is_finite_number(v) for v in origin)):
+        raise MapFormatError(f"{yaml_path}: origin must be [x, y, yaw] numbers, got {origin!r}")
     if abs(origin[2]) > 1e-9:
         raise MapFormatError(f"{yaml_path}: a rotated origin (yaw {origin[2]}) is not supported")
-    if negate not in (0, 1):
-        raise MapFormatError(f"{yaml_path}: negate must be 0 or 1, got {negate}")
+    if isinstance(negate, bool) or negate not in (0, 1):
+        raise MapFormatError(f"{yaml_path}: negate must be 0 or 1, got {negate!r}")
     if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
         raise MapFormatError(f"{yaml_path}: need 0 <= free_thresh <= occupied_thresh <= 1")
-    image_path = Path(str(doc["image"]))
+    if not isinstance(doc["image"], str) or not doc["image"] or "\x00" in doc["image"]:
+        raise MapFormatError(f"{yaml_path}: 'image' must name the map's image file, got {doc['image']!r}")
+    image_path = Path(doc["image"])
     if not image_path.is_absolute():
         image_path = yaml_path.parent / image_path
     if not image_path.exists():
         raise MapFormatError(f"{yaml_path}: image '{doc['image']}' not found at {image_path}")
     value = _read_grey_image(image_path)[::-1].astype(float)
     p = value / 255.0 if negate else (255.0 - value) / 255.0
-    occupied = ~(p < free_thresh)
-    meta = {
-        "source": str(yaml_path),
-        "negate": negate,
-        "occupied_thresh": occupied_thresh,
-        "free_thresh": free_thresh,
-    }
-    return OccupancyGrid(occupied, resolution_m, (origin[0], origin[1]), meta)
+    origin_xy = (float(origin[0]), float(origin[1]))
+    return RosMap(p, resolution_m, origin_xy, occupied_thresh, free_thresh, int(negate), yaml_path)
+
+
+def _is_finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def load_ros_map(yaml_path: str | os.PathLike, *, unknown_is_obstacle: bool = True) -> OccupancyGrid:
+    """The occupancy grid of a ROS map (:func:`read_ros_map`). Unknown cells are obstacles by
+    default, the safe choice for a planner; ``meta["unknown"]`` marks them either way."""
+    return read_ros_map(yaml_path).grid(unknown_is_obstacle=unknown_is_obstacle)
 
 
 def save_ros_map(

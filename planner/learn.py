@@ -29,6 +29,7 @@ from hfnav.planner.field import assemble, check_problem, factorize, goal_connect
 
 __all__ = [
     "FieldObjective",
+    "Recorder",
     "LearnResult",
     "LearnSettings",
     "LearningError",
@@ -246,8 +247,15 @@ class _Stop(Exception):
     pass
 
 
-class _Recorder:
-    def __init__(self, settings: LearnSettings, progress: Callable[[int, float], None] | None):
+class Recorder:
+    """Runs an optimiser on ``value_and_grad`` and records its learning curve and its best point.
+
+    ``value_and_grad(theta) -> (loss, gradient, cos)``, with ``cos`` the cosines at the
+    supervised cells. :meth:`minimize` stops at ``settings.threshold``, on a stall, or at the
+    budgets, and keeps the best evaluation.
+    """
+
+    def __init__(self, settings: LearnSettings, progress: Callable[[int, float], None] | None = None):
         self.settings = settings
         self.progress = progress
         self.start = time.perf_counter()
@@ -283,6 +291,29 @@ class _Recorder:
             self.reason = "seconds"
             raise _Stop
 
+    def minimize(self, value_and_grad: Callable, theta0: np.ndarray) -> np.ndarray:
+        """Run L-BFGS, or the paper's fixed-step descent (``t <- t - alpha de/dt``); returns the best theta."""
+        s = self.settings
+        try:
+            if s.optimizer == "gd":
+                theta = np.array(theta0, dtype=float)
+                while True:
+                    loss, grad, cos = value_and_grad(theta)
+                    self.record(theta, loss, cos)
+                    theta = theta - s.learning_rate * grad
+
+            def fun(theta):
+                loss, grad, cos = value_and_grad(theta)
+                self.record(theta, loss, cos)
+                return loss, grad
+
+            options = {"maxfun": s.max_evaluations + 1, "maxiter": s.max_evaluations + 1, "maxcor": s.lbfgs_memory}
+            res = minimize(fun, theta0, jac=True, method="L-BFGS-B", options={**options, "ftol": 0.0, "gtol": 0.0})
+            self.reason = f"lbfgs: {res.message}"
+        except _Stop:
+            pass
+        return self.best[1]
+
     def result(self, params_of: Callable[[np.ndarray], np.ndarray], supervised_cells: np.ndarray) -> LearnResult:
         """The best evaluation so far as a :class:`LearnResult`; ``params_of`` maps theta to params."""
         loss, theta, ang = self.best
@@ -303,20 +334,6 @@ class _Recorder:
         arr = np.array(self.rows, dtype=float).reshape(-1, 5)
         keys = ("evaluation", "error", "mean_angle_rad", "max_angle_rad", "seconds")
         return {k: arr[:, n] for n, k in enumerate(keys)}
-
-
-def gradient_descent(
-    value_and_grad: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
-    theta0: np.ndarray,
-    recorder: _Recorder,
-    learning_rate: float,
-) -> None:
-    """The paper's update, oriented to descend: ``t <- t - alpha * de/dt``."""
-    theta = theta0.copy()
-    while True:
-        loss, grad, cos = value_and_grad(theta)
-        recorder.record(theta, loss, cos)
-        theta = theta - learning_rate * grad
 
 
 def learn(
@@ -344,36 +361,6 @@ def learn(
     objective = FieldObjective(
         occupied, goal, supervision, power=settings.power, l2=settings.l2, base_params=base_params
     )
-    theta0 = objective.initial_theta()
-    recorder = _Recorder(settings, progress)
-
-    def value_and_grad(theta):
-        return objective.evaluate(theta)
-
-    try:
-        if settings.optimizer == "gd":
-            gradient_descent(value_and_grad, theta0, recorder, settings.learning_rate)
-        else:
-
-            def fun(theta):
-                loss, grad, cos = value_and_grad(theta)
-                recorder.record(theta, loss, cos)
-                return loss, grad
-
-            res = minimize(
-                fun,
-                theta0,
-                jac=True,
-                method="L-BFGS-B",
-                options={
-                    "maxfun": settings.max_evaluations + 1,
-                    "maxiter": settings.max_evaluations + 1,
-                    "maxcor": settings.lbfgs_memory,
-                    "ftol": 0.0,
-                    "gtol": 0.0,
-                },
-            )
-            recorder.reason = f"lbfgs: {res.message}"
-    except _Stop:
-        pass
+    recorder = Recorder(settings, progress)
+    recorder.minimize(objective.evaluate, objective.initial_theta())
     return recorder.result(objective.params, objective.sup_cells)

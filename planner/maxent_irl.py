@@ -1,6 +1,8 @@
 """Maximum-entropy inverse reinforcement learning (Ziebart et al., AAAI 2008), the baseline.
 
-On the same C-space grid and with the same local features as :mod:`planner.transfer`: states
+On the same C-space grid and with the same local features as the preference models (the
+axis-bound ones of :mod:`planner.features`, or the direction-aware ones of :mod:`planner.travel`,
+given the goal's frame of travel, so that the comparison with :mod:`planner.travel` is fair): states
 are free goal-connected cells, actions the 8-neighbour moves (diagonals only where both
 orthogonal cells are free, so no corner is cut), and entering a cell ``s`` costs its length in
 cells times ``log 8 + 0.5 + exp(theta . phi(s))`` (the floor keeps soft value iteration finite
@@ -29,6 +31,7 @@ from scipy.special import logsumexp
 from hfnav.planner.features import FeatureSpec, cell_features
 from hfnav.planner.field import goal_connected
 from hfnav.planner.grid import in_bounds, xy_cell_to_ij
+from hfnav.planner.travel import TravelSpec, travel_features, travel_frame
 
 __all__ = ["IrlModel", "IrlResult", "MaxEntGrid", "MaxEntObjective", "cells_from_polyline", "fit_maxent_irl"]
 
@@ -60,10 +63,23 @@ def cells_from_polyline(xy_cell: np.ndarray, usable: np.ndarray) -> list[tuple[i
     return chain
 
 
+def n_features(spec: FeatureSpec | TravelSpec) -> int:
+    return spec.n_even + spec.n_odd if isinstance(spec, TravelSpec) else spec.n_features
+
+
+def state_features(spec: FeatureSpec | TravelSpec, occupied, goal, resolution_m: float, states) -> np.ndarray:
+    """Features (F, n) of the states: the axis-bound ones (:class:`FeatureSpec`), or the
+    direction-aware ones of the frame of travel toward ``goal`` (:class:`TravelSpec`, even and odd)."""
+    if isinstance(spec, TravelSpec):
+        f = travel_features(occupied, goal, resolution_m, travel_frame(occupied, goal), spec, states)
+        return np.concatenate([f.even, f.odd])
+    return cell_features(occupied, resolution_m, spec, goal).reshape(spec.n_features, -1)[:, states]
+
+
 class MaxEntGrid:
     """The MDP of one grid: transitions, features, and the soft-VI machinery."""
 
-    def __init__(self, occupied: np.ndarray, goal: np.ndarray, resolution_m: float, spec: FeatureSpec):
+    def __init__(self, occupied: np.ndarray, goal: np.ndarray, resolution_m: float, spec: FeatureSpec | TravelSpec):
         self.shape = occupied.shape
         self.goal = goal
         self.usable = goal_connected(occupied, goal)
@@ -71,7 +87,7 @@ class MaxEntGrid:
         self.states = np.flatnonzero(self.usable)
         self.index = np.full(rows * cols, -1)
         self.index[self.states] = np.arange(len(self.states))
-        self.phi = cell_features(occupied, resolution_m, spec, goal).reshape(spec.n_features, -1)[:, self.states]
+        self.phi = state_features(spec, occupied, goal, resolution_m, self.states)
         self.is_goal = goal.ravel()[self.states]
         r, c = np.divmod(self.states, cols)
         nxt, length = [], []
@@ -151,7 +167,7 @@ class MaxEntGrid:
 @dataclass(frozen=True)
 class IrlModel:
     theta: np.ndarray
-    spec: FeatureSpec
+    spec: FeatureSpec | TravelSpec
 
 
 @dataclass
@@ -174,7 +190,7 @@ class MaxEntObjective:
         Weight of ``l2 / 2 * |theta|^2``.
     """
 
-    def __init__(self, scenes, spec: FeatureSpec, l2: float):
+    def __init__(self, scenes, spec: FeatureSpec | TravelSpec, l2: float):
         self.spec, self.l2 = spec, l2
         self.data = []
         for occ, goal, res, demos in scenes:
@@ -218,7 +234,7 @@ class MaxEntObjective:
 def fit_maxent_irl(
     scenes: list[tuple[np.ndarray, np.ndarray, float, list[np.ndarray]]],
     *,
-    spec: FeatureSpec | None = None,
+    spec: FeatureSpec | TravelSpec | None = None,
     l2: float = 1e-2,
     max_evaluations: int = 60,
 ) -> IrlResult:
@@ -228,7 +244,7 @@ def fit_maxent_irl(
     start = time.perf_counter()
     res = minimize(
         objective,
-        np.zeros(spec.n_features),
+        np.zeros(n_features(spec)),
         jac=True,
         method="L-BFGS-B",
         options={"maxfun": max_evaluations, "maxiter": max_evaluations},

@@ -33,6 +33,8 @@ Where the paper is ambiguous, and what this module chooses:
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
@@ -41,13 +43,13 @@ from hfnav.planner.demos import Supervision
 from hfnav.planner.field import (
     NEIGHBOUR_OFFSETS_IJ,
     SorSettings,
-    _solve_sor,
     check_problem,
     goal_connected,
+    relax_sor,
     weight_derivatives,
     weights,
 )
-from hfnav.planner.learn import LearnResult, LearnSettings, _Recorder, _Stop, gradient_descent
+from hfnav.planner.learn import LearnResult, LearnSettings, Recorder
 
 __all__ = ["PaperBaseline", "learn_paper"]
 
@@ -97,9 +99,9 @@ class PaperBaseline:
 
     def _relax(self, w: np.ndarray) -> np.ndarray:
         if self.phi is None:
-            phi, _, _ = _solve_sor(self.occupied, self.goal, w, self.sor)
+            phi, _, _ = relax_sor(self.occupied, self.goal, w, self.sor)
         else:
-            phi, _, _ = _solve_sor(self.occupied, self.goal, w, self.sor, initial=self.phi)
+            phi, _, _ = relax_sor(self.occupied, self.goal, w, self.sor, initial=self.phi)
         self.phi = phi
         return phi
 
@@ -200,9 +202,6 @@ def learn_paper(
     """
     settings = settings or LearnSettings(optimizer="gd")
     baseline = PaperBaseline(occupied, goal, supervision, power=settings.power)
-    recorder = _Recorder(settings, progress)
-    try:
-        gradient_descent(baseline.evaluate, baseline.initial_theta(), recorder, settings.learning_rate)
-    except _Stop:
-        pass
+    recorder = Recorder(replace(settings, optimizer="gd"), progress)
+    recorder.minimize(baseline.evaluate, baseline.initial_theta())
     return recorder.result(baseline.params, baseline.sup_cells)

@@ -5,8 +5,8 @@
   real driving does, but must not pass through an obstacle or leave the map.
 * :func:`check_reaches_goal` refuses a training demonstration that ends outside the goal
   region: it teaches nothing about how to arrive, and learning would report success.
-* :func:`learn_cells` and :func:`learn_features` fit the two kinds of profile;
-  :func:`make_profile` wraps either result with its grid and provenance.
+* :func:`learn_profile` learns one profile of any kind from one or more scenarios' demonstrations
+  (:func:`learn_cells` is eq. 2 per cell for one goal, as the paper learns it).
 """
 
 from __future__ import annotations
@@ -20,18 +20,25 @@ import numpy as np
 from hfnav.planner.demos import DemoError, Supervision, SupervisionSettings, first_crossing, supervision_from_demos
 from hfnav.planner.learn import LearnResult, LearnSettings, learn
 from hfnav.planner.paper_baseline import learn_paper
-from hfnav.planner.profile import Profile
-from hfnav.planner.transfer import TRANSFER_SUPERVISION, TransferResult, fit_feature_model
+from hfnav.planner.profile import KINDS, GridFingerprint, Profile
+from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
+from hfnav.planner.travel_fit import (
+    TRAVEL_SUPERVISION,
+    TravelFitSettings,
+    TravelScene,
+    fit_travel_cells,
+    fit_travel_model,
+)
 from hfnav.sim.demo_csv import DemoRecording, read_demo_csv
 from hfnav.sim.planning import PlanningProblem, TaskError
 
 __all__ = [
     "Demonstration",
+    "Learned",
     "check_reaches_goal",
     "learn_cells",
-    "learn_features",
+    "learn_profile",
     "load_demos",
-    "make_profile",
     "supervision_for",
 ]
 
@@ -141,31 +148,108 @@ def learn_cells(
     return learn(occ, problem.goal, sup, settings, progress=progress)
 
 
-def learn_features(
-    problem: PlanningProblem, demos: list[Demonstration], *, supervision: SupervisionSettings | None = None
-) -> TransferResult:
-    """A transferable feature model fitted on the problem's demonstrations."""
-    sup = supervision_for(problem, demos, supervision or TRANSFER_SUPERVISION)
-    return fit_feature_model([(problem.cspace.occupied, problem.goal, problem.resolution_m, sup)])
-
-
-def make_profile(problem: PlanningProblem, demos: list[Demonstration], result, **provenance) -> Profile:
-    """A profile of a per-cell :class:`LearnResult` or a :class:`TransferResult`, with its grid."""
-    sc = problem.scenario
-    base = {
-        "scenario": str(sc.path),
-        "scenario_name": sc.name,
-        "demonstrations": [d.label for d in demos],
-        "inflation_m": problem.inflation_m,
-        "evaluations": result.evaluations,
-        "seconds": result.seconds,
-        "final_error": result.final_error,
+def _provenance(items, model: str, fit, **extra) -> dict:
+    return {
+        "scenarios": [str(p.scenario.path) for p, _ in items],
+        "scenario_names": [p.scenario.name for p, _ in items],
+        "demonstrations": [d.label for _, demos in items for d in demos],
+        "model": model,
+        "inflation_m": items[0][0].inflation_m,
+        "evaluations": fit.evaluations,
+        "seconds": fit.seconds,
+        "final_error": fit.final_error,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **extra,
     }
-    grid = problem.cspace
-    common = {"shape": grid.shape, "resolution_m": grid.resolution_m, "origin_xy_m": grid.origin_xy_m}
-    if isinstance(result, TransferResult):
-        base["features"] = result.model.spec.names()
-        return Profile(kind="features", model=result.model.to_arrays(), provenance={**base, **provenance}, **common)
-    base["reached_threshold"] = result.reached_threshold
-    return Profile(kind="cells", params=result.params, provenance={**base, **provenance}, **common)
+
+
+@dataclass
+class Learned:
+    """A learned profile and how learning went.
+
+    Attributes
+    ----------
+    profile : Profile
+    evaluations, seconds, final_error, converged, stop_reason
+    curve : dict of str -> ndarray
+        The learning curve (``evaluation``, ``error``, ``mean_angle_rad``, ``max_angle_rad``, ``seconds``).
+    angle_error_rad : ndarray (k,)
+        Final angle errors at the first problem's supervised cells.
+    supervised_cells : ndarray of int (k,)
+        Those cells (flat indices).
+    """
+
+    profile: Profile
+    evaluations: int
+    seconds: float
+    final_error: float
+    converged: bool
+    stop_reason: str
+    curve: dict
+    angle_error_rad: np.ndarray
+    supervised_cells: np.ndarray
+
+    @property
+    def mean_angle_rad(self) -> float:
+        return float(np.mean(self.angle_error_rad)) if len(self.angle_error_rad) else 0.0
+
+
+def learn_profile(
+    items: list[tuple[PlanningProblem, list[Demonstration]]],
+    model: str = "cells",
+    *,
+    method: str | None = None,
+    supervision: SupervisionSettings | None = None,
+    settings: LearnSettings | None = None,
+    travel: TravelFitSettings | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> Learned:
+    """Learn one profile of kind ``model`` (:data:`hfnav.planner.profile.KINDS`) from demonstrations.
+
+    ``items`` pairs each problem with its demonstrations: several scenarios, goals and directions
+    for the direction-aware kinds (``cells`` needs them all on one grid), one problem for
+    ``cells-axis`` (eq. 2 learned for one goal, as in the paper).
+    """
+    if model not in KINDS:
+        raise ValueError(f"model must be one of {KINDS}, got {model!r}")
+    first = items[0][0]
+    common = {"grid": GridFingerprint.of(first.cspace)}
+    if model == "cells-axis":
+        if len(items) != 1:
+            raise TaskError(
+                f"{first.scenario.path}: 'cells-axis' learns for one scenario's goal; use 'cells' for several"
+            )
+        r = learn_cells(
+            first, items[0][1], method=method, supervision=supervision, settings=settings, progress=progress
+        )
+        extra = {"method": method or first.scenario.learn.method, "reached_threshold": r.reached_threshold}
+        profile = Profile(
+            "cells-axis", data={"params": r.params}, provenance=_provenance(items, model, r, **extra), **common
+        )
+        return Learned(profile, r.evaluations, r.seconds, r.final_error, r.converged, r.stop_reason, r.curve,
+                       r.angle_error_rad, r.supervised_cells)  # fmt: skip
+    if model == "cells":
+        for p, _ in items[1:]:
+            diff = GridFingerprint.of(first.cspace).difference(GridFingerprint.of(p.cspace))
+            if diff is not None:
+                raise TaskError(
+                    f"{p.scenario.path}: a per-cell profile is learned on one grid; {first.scenario.path} has {diff}"
+                )
+    default_sup = TRANSFER_SUPERVISION if model == "features-axis" else TRAVEL_SUPERVISION
+    sups = [(p, supervision_for(p, demos, supervision or default_sup)) for p, demos in items]
+    if model == "features-axis":
+        fit = fit_feature_model([(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups])
+        profile = Profile(
+            "features-axis", data=fit.model.to_arrays(), provenance=_provenance(items, model, fit), **common
+        )
+        return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, True, "lbfgs", fit.curve,
+                       np.zeros(0), np.zeros(0, int))  # fmt: skip
+    scenes = [TravelScene(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups]
+    travel = travel or TravelFitSettings()
+    fit = (fit_travel_model if model == "features" else fit_travel_cells)(scenes, settings=travel, progress=progress)
+    data = fit.profile.to_arrays()
+    extra = {"fit_settings": asdict(travel), "supervision": asdict(supervision or default_sup)}
+    profile = Profile(model, data=data, provenance=_provenance(items, model, fit, **extra), **common)
+    k = len(fit.supervised_cells[0])
+    return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, fit.converged, fit.stop_reason, fit.curve,
+                   fit.angle_error_rad[:k], fit.supervised_cells[0])  # fmt: skip

@@ -81,6 +81,16 @@ class PlanningProblem:
             raise TaskError(f"{where}: the goal is unreachable from the {what} ({x:.2f}, {y:.2f}) m")
         return i, j
 
+    def with_goal(self, xy_m) -> PlanningProblem:
+        """The same problem with one goal at ``xy_m`` instead (checked like the scenario's goals)."""
+        ij = self.cspace.xy_m_to_ij(np.asarray(xy_m, float))
+        x, y = (float(v) for v in xy_m)
+        if not self.cspace.contains_ij(ij) or self.cspace.occupied[tuple(ij)]:
+            raise TaskError(f"{self.scenario.path}: goal ({x:.2f}, {y:.2f}) m is off the map or blocked for the chair")
+        goal = np.zeros(self.grid.shape, bool)
+        goal[tuple(ij)] = True
+        return replace(self, goal=goal, goal_xy_m=self.grid.ij_to_xy_m(np.argwhere(goal)), start_xy_m=None)
+
     def distance_to_goal_m(self, xy_m) -> float:
         """Metres from ``xy_m`` (2,) to the nearest goal cell's centre."""
         return float(np.hypot(*(self.goal_xy_m - np.asarray(xy_m, float)).T).min())

@@ -36,7 +36,7 @@ def _problem(scenario_path: str):
 @lru_cache(maxsize=16)
 def _field(scenario_path: str, kind: str):
     from hfnav.planner.field import solve_field
-    from hfnav.sim.learning import learn_cells, load_demos
+    from hfnav.sim.learning import learn_profile, load_demos
 
     problem = _problem(scenario_path)
     params = None
@@ -44,7 +44,7 @@ def _field(scenario_path: str, kind: str):
         demos = load_demos(problem)
         if not demos:
             raise ValueError(f"{scenario_path}: no demonstrations to learn the 'learned' field from")
-        params = learn_cells(problem, demos).params
+        params = learn_profile([(problem, demos)], "cells").profile.params_for(problem.cspace, problem.goal)
     return solve_field(problem.cspace.occupied, problem.goal, params)
 
 

@@ -1,16 +1,27 @@
-"""Transfer evaluation: learn a preference in scene A, drive with it in scene B.
+"""Transfer evaluation: learn a preference in one scenario, drive with it on return trips, in rotated
+rooms and in new places.
 
-Pairs are listed in ``scenarios/transfer/pairs.toml``. For each pair the chair drives scene B
-from the start of B's held-out demonstration (never learned from) with three planners, and the
-symmetric Hausdorff distance of its driven path to that demonstration is measured:
+``scenarios/transfer/pairs.toml`` lists, per preference, its training scenario and its cases. A
+case is a scenario with a held-out demonstration (``role = "heldout"``, never learned from),
+optionally rotated with it by ``rotate_deg`` about the origin (:mod:`hfnav.sim.transform`), and
+a split: ``validation`` cases choose the hyperparameters, ``test`` cases are reported. Every
+method drives the same chair from the held-out demonstration's start, and the symmetric
+Hausdorff distance of the driven path to that demonstration is measured.
 
-``generic``     the symmetric harmonic field of B;
-``transfer``    B's harmonic field with parameters from the feature model fitted on A;
-``maxent_irl``  MaxEnt IRL fitted on A with the same features; its greedy path in B is tracked.
+Methods (``METHODS``):
+
+``generic``        the symmetric field
+``transfer``       the direction-aware feature model (:mod:`hfnav.planner.travel`) fitted on the training scenario
+``transfer_axis``  the axis-bound feature model (:mod:`hfnav.planner.transfer`), the old one
+``maxent_irl``     MaxEnt IRL on the same direction-aware features, its greedy path tracked by the same chair
+``cells``          the direction-aware per-cell profile (cases on the training scenario's own map)
+``cells_axis``     eq. 2 per cell as the paper learns it (cases on the training scenario's own map)
 """
 
 from __future__ import annotations
 
+import math
+import tempfile
 import time
 import tomllib
 from dataclasses import dataclass
@@ -18,99 +29,190 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.demos import supervision_from_demos
 from hfnav.planner.field import solve_field
 from hfnav.planner.maxent_irl import fit_maxent_irl, irl_path_xy_cell
 from hfnav.planner.policy import validity
-from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
+from hfnav.planner.profile import GridFingerprint
+from hfnav.planner.travel import TravelSpec, travel_frame
+from hfnav.planner.travel_fit import TravelFitSettings
 
-__all__ = ["Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
+__all__ = ["METHODS", "Case", "Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
 
 PAIRS = Path(__file__).resolve().parent.parent / "scenarios" / "transfer" / "pairs.toml"
+METHODS = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis")
+_PROFILE_OF = {"transfer": "features", "transfer_axis": "features-axis", "cells": "cells", "cells_axis": "cells-axis"}
+
+
+@dataclass(frozen=True)
+class Case:
+    variant: str
+    scenario: Path
+    split: str
+    rotate_deg: float = 0.0
 
 
 @dataclass(frozen=True)
 class Pair:
     name: str
     train: Path
-    test: Path
+    cases: tuple[Case, ...]
+    train_role: str = "train"  # validation pairs may learn from a validation scene's held-out demo
 
 
 def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
     path = Path(path)
     data = tomllib.loads(path.read_text())
-    return [
-        Pair(p["name"], (path.parent / p["train"]).resolve(), (path.parent / p["test"]).resolve())
-        for p in data["pairs"]
-    ]
+    pairs = []
+    for p in data["pairs"]:
+        cases = tuple(
+            Case(c["variant"], (path.parent / c["scenario"]).resolve(), c["split"], float(c.get("rotate_deg", 0.0)))
+            for c in p["cases"]
+        )
+        pairs.append(Pair(p["name"], (path.parent / p["train"]).resolve(), cases, p.get("train_role", "train")))
+    return pairs
 
 
-def evaluate_pair(pair: Pair, *, methods=("generic", "transfer", "maxent_irl"), say=lambda s: None) -> list[dict]:
-    from hfnav.sim.episode import run_episode
-    from hfnav.sim.learning import load_demos
+def footprint_clearance_m(problem, xy_m: np.ndarray, yaw_rad: np.ndarray) -> float:
+    """Smallest footprint clearance (m) of the chair along poses (n, 2), (n,) on a problem's grid."""
+    from hfnav.sim.controller import footprint_offsets_m, obstacle_clearance
+
+    chair = problem.scenario.chair
+    clearance = obstacle_clearance(problem.grid, border=problem.scenario.grid_only)
+    offsets = footprint_offsets_m(chair.length_m, chair.width_m)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    pts = xy_m[:, None, :] + np.stack(
+        [c[:, None] * offsets[None, :, 0] - s[:, None] * offsets[None, :, 1],
+         s[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]], axis=-1,
+    )  # fmt: skip
+    return float(clearance(pts.reshape(-1, 2)).min())
+
+
+def irl_planner(model, problem):
+    """A planner (world xy (2,) -> path (n, 2) m) following MaxEnt IRL's greedy path on ``problem``."""
+
+    def planner(xy):
+        ij = problem.cspace.xy_m_to_ij(np.asarray(xy, float))
+        start = (int(ij[0]), int(ij[1]))
+        cells = irl_path_xy_cell(model, problem.cspace.occupied, problem.goal, problem.resolution_m, start)
+        path = problem.cspace.xy_cell_to_xy_m(cells)
+        path[0] = xy
+        return path
+
+    return planner
+
+
+def _case_problem(case: Case, tmp: Path):
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.transform import Rotation, write_rotated
+
+    scenario = load_scenario(case.scenario)
+    if case.rotate_deg:
+        out = tmp / f"{scenario.name}_{case.variant}.toml"
+        write_rotated(scenario, Rotation(math.radians(case.rotate_deg)), out, out.stem, lambda p: p)
+        scenario = load_scenario(out)
+    return build_problem(scenario)
+
+
+def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
+    """Everything learned once on the pair's training scenario: method -> (profile or IRL model, seconds)."""
+    from hfnav.sim.learning import learn_profile, load_demos
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
-    a, b = build_problem(load_scenario(pair.train)), build_problem(load_scenario(pair.test))
-    train = [d.xy_cell for d in load_demos(a, "train")]
-    held = load_demos(b, "heldout")
-    if not train or not held:
-        raise ValueError(f"pair {pair.name}: needs train demos in {pair.train} and a held-out demo in {pair.test}")
-    rec = held[0].recording
-    start_xy, start_yaw, demo_xy = rec.xy_m[0], float(rec.yaw_rad[0]), rec.xy_m
-    rows = []
+    train = build_problem(load_scenario(pair.train))
+    demos = load_demos(train, pair.train_role)
+    learned = {"_train": (train, None)}
     for method in methods:
-        learn_s, planner, field = None, None, None
-        if method == "generic":
-            field = solve_field(b.cspace.occupied, b.goal)
-        elif method == "transfer":
-            sup = supervision_from_demos(train, a.cspace.occupied, a.goal, TRANSFER_SUPERVISION, allow_blocked=True)
+        if method in _PROFILE_OF:
+            kw = {"travel": travel, "supervision": supervision} if method in ("transfer", "cells") else {}
             t0 = time.perf_counter()
-            fit = fit_feature_model([(a.cspace.occupied, a.goal, a.cspace.resolution_m, sup)])
-            learn_s = time.perf_counter() - t0
-            field = solve_field(
-                b.cspace.occupied, b.goal, fit.model.params(b.cspace.occupied, b.cspace.resolution_m, b.goal)
-            )
+            profile = learn_profile([(train, demos)], _PROFILE_OF[method], **kw).profile
+            learned[method] = (profile, time.perf_counter() - t0)
         elif method == "maxent_irl":
             t0 = time.perf_counter()
-            irl = fit_maxent_irl([(a.cspace.occupied, a.goal, a.cspace.resolution_m, train)])
-            learn_s = time.perf_counter() - t0
-            field = solve_field(b.cspace.occupied, b.goal)  # unused by the IRL planner, kept for the episode's API
+            scenes = [(train.cspace.occupied, train.goal, train.resolution_m, [d.xy_cell for d in demos])]
+            irl = fit_maxent_irl(scenes, spec=TravelSpec())
+            learned[method] = (irl.model, time.perf_counter() - t0)
+    return learned
 
-            def planner(xy, model=irl.model):
-                ij = b.cspace.xy_m_to_ij(np.asarray(xy, float))
-                cells = irl_path_xy_cell(
-                    model, b.cspace.occupied, b.goal, b.cspace.resolution_m, (int(ij[0]), int(ij[1]))
+
+def evaluate_pair(
+    pair: Pair,
+    *,
+    methods=METHODS,
+    splits=("test", "validation"),
+    travel: TravelFitSettings | None = None,
+    supervision=None,
+    say=lambda s: None,
+) -> list[dict]:
+    """Rows of ``{pair, variant, split, method, reached_goal, collisions, hausdorff_to_heldout_m,
+    min_clearance_m, demo_min_clearance_m, learn_seconds, valid_fraction}`` for the pair's cases."""
+    from hfnav.sim.episode import run_episode
+    from hfnav.sim.learning import load_demos
+
+    learned = _learn(pair, methods, travel or TravelFitSettings(), supervision)
+    train = learned["_train"][0]
+    train_grid = GridFingerprint.of(train.cspace)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in pair.cases:
+            if case.split not in splits:
+                continue
+            b = _case_problem(case, Path(tmp))
+            held = load_demos(b, "heldout")
+            if not held:
+                raise ValueError(f"pair {pair.name}: {case.scenario} has no held-out demonstration")
+            rec = held[0].recording
+            demo_xy, start_yaw = rec.xy_m, float(rec.yaw_rad[0])
+            demo_clearance = footprint_clearance_m(b, rec.xy_m, rec.yaw_rad)
+            generic = solve_field(b.cspace.occupied, b.goal)
+            direction = travel_frame(b.cspace.occupied, b.goal)
+            same_map = train_grid.difference(GridFingerprint.of(b.cspace)) is None
+            for method in methods:
+                if method in ("cells", "cells_axis") and not same_map:
+                    continue
+                thing, learn_s = learned.get(method, (None, None))
+                planner, field = None, generic
+                if method in _PROFILE_OF:
+                    params = thing.params_for(b.cspace, b.goal, direction=direction)
+                    field = solve_field(b.cspace.occupied, b.goal, params)
+                elif method == "maxent_irl":
+                    planner = irl_planner(thing, b)
+                ep = run_episode(
+                    b, field, label=method, start_xy_m=demo_xy[0], start_yaw_rad=start_yaw, demo_xy_m=demo_xy,
+                    planner=planner,
+                )  # fmt: skip
+                row = {
+                    "pair": pair.name,
+                    "variant": case.variant,
+                    "split": case.split,
+                    "method": method,
+                    "reached_goal": ep.reached_goal,
+                    "collisions": ep.collisions,
+                    "hausdorff_to_heldout_m": None
+                    if ep.hausdorff_to_demo_m is None
+                    else round(ep.hausdorff_to_demo_m, 4),
+                    "mean_deviation_m": None if ep.mean_deviation_m is None else round(ep.mean_deviation_m, 4),
+                    "min_clearance_m": round(ep.min_clearance_m, 4),
+                    "demo_min_clearance_m": round(demo_clearance, 4),
+                    "learn_seconds": None if learn_s is None else round(learn_s, 3),
+                    "valid_fraction": None if method == "maxent_irl" else validity(field).valid_fraction,
+                }
+                rows.append(row)
+                say(
+                    f"  {pair.name:<15} {case.variant:<10} {method:<13} reached {ep.reached_goal!s:<5} "
+                    f"collisions {ep.collisions}  Hausdorff {row['hausdorff_to_heldout_m']}  clearance {row['min_clearance_m']}"
                 )
-                path = b.cspace.xy_cell_to_xy_m(cells)
-                path[0] = xy
-                return path
-        else:
-            raise ValueError(f"unknown method {method!r}")
-        ep = run_episode(
-            b, field, label=method, start_xy_m=start_xy, start_yaw_rad=start_yaw, demo_xy_m=demo_xy, planner=planner
-        )
-        row = {
-            "pair": pair.name,
-            "method": method,
-            "reached_goal": ep.reached_goal,
-            "collisions": ep.collisions,
-            "hausdorff_to_heldout_m": None if ep.hausdorff_to_demo_m is None else round(ep.hausdorff_to_demo_m, 4),
-            "mean_deviation_m": None if ep.mean_deviation_m is None else round(ep.mean_deviation_m, 4),
-            "learn_seconds": None if learn_s is None else round(learn_s, 3),
-            "valid_fraction": validity(field).valid_fraction if method != "maxent_irl" else None,
-        }
-        rows.append(row)
-        say(
-            f"  {pair.name:<15} {method:<11} reached {ep.reached_goal}  collisions {ep.collisions}  Hausdorff {row['hausdorff_to_heldout_m']}"
-        )
     return rows
 
 
-def bench_transfer(quick: bool, say=print) -> list[dict]:
-    """Every pair and method; ``quick`` drops the (slow) MaxEnt IRL baseline."""
-    methods = ("generic", "transfer") if quick else ("generic", "transfer", "maxent_irl")
+def bench_transfer(quick: bool, say=print, *, splits=("test", "validation")) -> list[dict]:
+    """Every pair, case and method; ``quick`` drops the slow MaxEnt IRL baseline and the rotations."""
+    methods = tuple(m for m in METHODS if not (quick and m == "maxent_irl"))
     rows = []
     for pair in load_pairs():
-        rows += evaluate_pair(pair, methods=methods, say=say)
+        if quick:
+            pair = Pair(pair.name, pair.train, tuple(c for c in pair.cases if not c.rotate_deg), pair.train_role)
+        rows += evaluate_pair(pair, methods=methods, splits=splits, say=say)
     return rows

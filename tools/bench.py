@@ -3,7 +3,9 @@
 Sections (JSON keys): ``machine``, ``learner`` (the paper's four experiments, both methods),
 ``learner_scale`` (indoor grids of about 50^2 to 200^2 cells), ``solver`` (synthetic and epic
 maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller time
-per tick, random-start reach rates) and ``transfer``. Timings are medians: of 5 runs on maps up
+per tick, random-start reach rates), ``transfer`` (every pair, variant and method of
+``scenarios/transfer/pairs.toml``) and ``profile_safety`` (every shipped profile on random start
+and goal pairs). Timings are medians: of 5 runs on maps up
 to 20,000 cells, of 3 for direct solves under 15 s, one run otherwise (SOR runs to its budget);
 ratios compare methods from this run. Every random choice (synthetic maps, random starts) comes
 from ``--seed``: section ``k`` draws from ``numpy.random.default_rng([seed, k])``.
@@ -43,21 +45,22 @@ def main(args) -> int:
     return 0
 
 
+SECTIONS = (
+    ("learner", "learner: the paper's experiments", "bench_learner"),
+    ("learner_scale", "learner at scale", "bench_learner_scale"),
+    ("solver", "solver", "bench_solver"),
+    ("sim", "simulation", "bench_sim"),
+    ("transfer", "transfer: return trips, rotated rooms, new places", "bench_transfer"),
+    ("profile_safety", "learned profiles on random start and goal pairs", "bench_profile_safety"),
+)
+
+
 def run_bench(quick: bool, seed: int = 0, say=print) -> dict:
     """Every section, in order; section ``k`` draws its random choices from ``default_rng([seed, k])``."""
-    from hfnav.sim.transfer import bench_transfer
-
     result = {"quick": quick, "seed": seed, "machine": sections.machine()}
-    plan = [
-        ("learner", "learner: the paper's experiments", sections.bench_learner),
-        ("learner_scale", "learner at scale", sections.bench_learner_scale),
-        ("solver", "solver", sections.bench_solver),
-        ("sim", "simulation", sections.bench_sim),
-        ("transfer", "transfer", lambda q, rng, s: bench_transfer(q, s)),
-    ]
-    for k, (key, title, fn) in enumerate(plan):
+    for k, (key, title, name) in enumerate(SECTIONS):
         say(title)
-        result[key] = fn(quick, np.random.default_rng([seed, k]), say)
+        result[key] = getattr(sections, name)(quick, np.random.default_rng([seed, k]), say)
     return result
 
 
@@ -143,18 +146,56 @@ def markdown(result: dict) -> str:
         lines.append(
             f"| {r['scene']} | {r['starts']} | {r['reached']} | {r['collisions']} | {r['median_realtime_factor']:.1f}x |"
         )
-    if result.get("transfer"):
+    lines += transfer_markdown(result)
+    return "\n".join(lines) + "\n"
+
+
+def _cell(rows: list[dict], method: str) -> str:
+    r = next((r for r in rows if r["method"] == method), None)
+    if r is None:
+        return ""
+    mark = "" if r["reached_goal"] and r["collisions"] == 0 else " (failed)"
+    return f"{r['hausdorff_to_heldout_m']:.3f}{mark}"
+
+
+def transfer_markdown(result: dict) -> list[str]:
+    """Tables of the transfer cases (test split only), the validation cases and the safety runs."""
+    lines = []
+    rows = result.get("transfer") or []
+    methods = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis")
+    for split, title in (
+        ("test", "Transfer, test cases"),
+        ("validation", "Transfer, validation cases (they chose the hyperparameters)"),
+    ):
+        cases: dict = {}
+        for r in rows:
+            if r["split"] == split:
+                cases.setdefault((r["pair"], r["variant"]), []).append(r)
+        if not cases:
+            continue
         lines += [
             "",
-            "**Transfer to a new scene** (Hausdorff of the chair's driven path to the held-out demonstration)",
+            f"**{title}** (Hausdorff distance in metres of the driven path to the held-out demonstration)",
             "",
-            "| pair | method | reached | collisions | Hausdorff (m) | learn s |",
-            "|---|---|:---:|---:|---:|---:|",
         ]
-        for r in result["transfer"]:
-            h = "" if r["hausdorff_to_heldout_m"] is None else f"{r['hausdorff_to_heldout_m']:.3f}"
-            ls = "" if r["learn_seconds"] is None else f"{r['learn_seconds']:.2f}"
+        lines += ["| pair | variant | " + " | ".join(methods) + " | transfer / generic | transfer clearance (demo) m |"]
+        lines += ["|---|---|" + "---:|" * (len(methods) + 2)]
+        for (pair, variant), rs in cases.items():
+            g = next(r for r in rs if r["method"] == "generic")
+            t = next((r for r in rs if r["method"] == "transfer"), None)
+            ratio = "" if t is None else f"{t['hausdorff_to_heldout_m'] / g['hausdorff_to_heldout_m']:.2f}"
+            clear = "" if t is None else f"{t['min_clearance_m']:.2f} ({t['demo_min_clearance_m']:.2f})"
             lines.append(
-                f"| {r['pair']} | {r['method']} | {'yes' if r['reached_goal'] else 'no'} | {r['collisions']} | {h} | {ls} |"
+                f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"
             )
-    return "\n".join(lines) + "\n"
+    safety = result.get("profile_safety") or []
+    if safety:
+        lines += ["", "**Learned profiles on random start and goal pairs** (per scene and profile)", ""]
+        lines += ["| scene | profile | episodes | reached | collisions | min clearance m | below the 0.10 m floor |"]
+        lines += ["|---|---|---:|---:|---:|---:|---:|"]
+        for r in safety:
+            lines.append(
+                f"| {r['scene']} | {r['profile']} | {r['episodes']} | {r['reached']} | {r['collisions']} | "
+                f"{r['min_clearance_m']:.3f} | {r['clearance_violations']} |"
+            )
+    return lines

@@ -290,3 +290,31 @@ def bench_sim(quick: bool, rng: np.random.Generator, say) -> dict:
         say(f"  {name:<10} {reach[-1]['reached']}/{starts} reached, {reach[-1]['collisions']} collisions")
     out["random_starts"] = reach
     return out
+
+
+def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dict]:
+    """Every shipped profile on seeded random start and goal pairs of every shipped scene."""
+    from hfnav.sim.learning import learn_profile, load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.profile_safety import profile_safety
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.transfer import footprint_clearance_m
+
+    names = ("apartment", "office", "lounge", "gallery", "sandbox")
+    scenes, profiles = {}, {}
+    for name in names:
+        problem = build_problem(load_scenario(SCENARIOS / f"{name}.toml"))
+        demos = load_demos(problem)
+        scenes[name] = problem
+        demo_clearance = min(footprint_clearance_m(problem, d.recording.xy_m, d.recording.yaw_rad) for d in demos)
+        profiles[f"{name}/cells"] = (learn_profile([(problem, demos)], "cells").profile, name, demo_clearance)
+        if name in ("office", "lounge", "gallery"):
+            profiles[f"{name}/features"] = (learn_profile([(problem, demos)], "features").profile, None, demo_clearance)
+    return profile_safety(scenes, profiles, pairs=2 if quick else 20, rng=rng, say=say)
+
+
+def bench_transfer(quick: bool, rng: np.random.Generator, say) -> list[dict]:
+    """Every pair, case and method of ``scenarios/transfer/pairs.toml`` (deterministic: no random choice)."""
+    from hfnav.sim.transfer import bench_transfer as run
+
+    return run(quick, say)

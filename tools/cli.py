@@ -20,7 +20,7 @@ DESCRIPTION = (
     "hfnav: preference-learning harmonic-function navigation for a simulated powered wheelchair.\n"
     "Run scenarios headless, learn a user's preferences from driven demonstrations, record them by teleop."
 )
-COMMANDS = ("run", "learn", "field", "teleop", "bench", "sweep", "scenarios")
+COMMANDS = ("run", "learn", "field", "teleop", "transform", "bench", "sweep", "scenarios")
 EXIT_CODES = """exit codes:
   0    success
   1    the run completed but failed its task (a chair did not reach the goal, or collided)

@@ -72,7 +72,7 @@ def main(args) -> int:
             raise InputError(f"{path}: the goal lies inside an obstacle (after inflation by {args.inflate_m} m)")
         params = None
         if args.params:
-            params = load_profile(args.params).params_for(cspace.occupied, goal, grid.resolution_m, str(args.params))
+            params = load_profile(args.params).params_for(cspace, goal, source=str(args.params))
         sor = SorSettings(relaxation=args.sor_relaxation, residual=args.sor_residual, max_sweeps=args.sor_max_sweeps)
         f = solve_field(cspace.occupied, goal, params, method=args.solver, sor=sor)
         report = validity(f)

@@ -4,22 +4,31 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
-from hfnav.planner.learn import LearnResult
-from hfnav.planner.profile import save_profile
-from hfnav.sim.learning import Demonstration, check_reaches_goal, learn_cells, learn_features, load_demos, make_profile
+from hfnav.planner.profile import KINDS, save_profile
+from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
+from hfnav.sim.learning import Demonstration, Learned, check_reaches_goal, learn_profile, load_demos
 from hfnav.sim.planning import PlanningProblem, build_problem
-from hfnav.sim.scenario import Scenario, load_scenario
+from hfnav.sim.scenario import load_scenario
 from hfnav.tools.common import InputError, Progress, positive_float, positive_int, seed
 from hfnav.tools.output import OutputSet
 
+MODEL_HELP = (
+    "cells: a per-cell drift in the frame of travel (this map, any goal); features: a direction-aware "
+    "model on local features (any map, any heading); cells-axis: eq. 2 per cell as the paper learns it "
+    "(this map and goal); features-axis: the axis-bound feature model (a baseline)"
+)
+
 
 def add_learning_options(p) -> None:
-    p.add_argument("--method", choices=("adjoint", "paper"), help="exact adjoint + L-BFGS, or the paper's Algorithm 1")
+    p.add_argument("--model", choices=KINDS, default="cells", help=MODEL_HELP)
+    p.add_argument(
+        "--method",
+        choices=("adjoint", "paper"),
+        help="cells-axis only: exact adjoint + L-BFGS, or the paper's Algorithm 1",
+    )
     p.add_argument("--supervision", choices=("tube", "nodes"), help="tube, or the paper's path nodes only")
     p.add_argument("--max-evaluations", type=positive_int, metavar="N", help="objective-evaluation budget")
     p.add_argument("--max-seconds", type=positive_float, metavar="S", help="wall-time budget of learning, seconds")
@@ -34,10 +43,9 @@ def add_parser(sub, **kw) -> None:
     p = sub.add_parser(
         "learn", help="learn a preference profile from a scenario's demonstrations", description=__doc__, **kw
     )
-    p.add_argument("scenario", type=Path, help="scenario TOML file")
+    p.add_argument("scenarios", nargs="+", type=Path, help="scenario TOML files: one profile from all their demos")
     p.add_argument("--out", type=Path, required=True, metavar="PROFILE.npz", help="where to write the profile")
     p.add_argument("--rrd", type=Path, metavar="FILE.rrd", help="also log the learning session to this Rerun file")
-    p.add_argument("--model", choices=("cells", "features"), default="cells", help="per-cell, or a transferable model")
     p.add_argument("--seed", type=seed, default=0, help="seed (learning itself is deterministic)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
@@ -57,85 +65,80 @@ def training_demos(problem: PlanningProblem, args) -> list[Demonstration]:
     return demos
 
 
-def _settings(args, scenario: Scenario):
-    spec = scenario.learn
+def _overrides(args, problem: PlanningProblem) -> dict:
+    """Keyword arguments of :func:`learn_profile` from the command line and the first scenario."""
+    spec = problem.scenario.learn
+    if args.method and args.model != "cells-axis":
+        raise InputError(f"--method {args.method} applies to --model cells-axis only")
     method = args.method or spec.method
-    sup = spec.supervision if not args.supervision else replace(spec.supervision, mode=args.supervision)
+    base = spec.supervision if args.model == "cells-axis" else TRAVEL_SUPERVISION
+    sup = replace(base, mode=args.supervision) if args.supervision else None
     overrides = {"max_evaluations": args.max_evaluations, "max_seconds": args.max_seconds}
     settings = replace(spec.settings, **{k: v for k, v in overrides.items() if v is not None})
     if method == "paper":
         settings = replace(settings, optimizer="gd")
-    return method, sup, settings
+    return {
+        "method": method,
+        "supervision": sup or (spec.supervision if args.model == "cells-axis" else None),
+        "settings": settings,
+    }
 
 
-def learn_cells_with_progress(problem: PlanningProblem, demos: list[Demonstration], args) -> tuple[LearnResult, dict]:
-    """Per-cell learning with a progress bar; returns the result and the settings used."""
-    method, sup, settings = _settings(args, problem.scenario)
-    bar = Progress(f"learning ({method})", settings.max_evaluations)
+def learn_with_progress(items: list[tuple[PlanningProblem, list[Demonstration]]], args) -> Learned:
+    """:func:`learn_profile` with a progress bar and the command line's settings."""
+    kw = _overrides(args, items[0][0])
+    bar = Progress(f"learning ({args.model})", kw["settings"].max_evaluations)
     try:
-        result = learn_cells(
-            problem, demos, method=method, supervision=sup, settings=settings,
-            progress=lambda n, e: bar.update(n, f"error {e:.3g}"),
-        )  # fmt: skip
+        return learn_profile(items, args.model, progress=lambda n, e: bar.update(n, f"error {e:.3g}"), **kw)
     finally:
         bar.done()
-    return result, {"method": method, "supervision": asdict(sup), "settings": asdict(settings)}
 
 
-def summary(result: LearnResult) -> dict:
+def summary(learned: Learned) -> dict:
     return {
-        "evaluations": result.evaluations,
-        "seconds": round(result.seconds, 4),
-        "final_error": result.final_error,
-        "reached_threshold": result.reached_threshold,
-        "converged": result.converged,
-        "mean_angle_rad": float(np.mean(result.angle_error_rad)),
-        "max_angle_rad": float(np.max(result.angle_error_rad)),
-        "supervised_cells": int(len(result.supervised_cells)),
-        "stop_reason": result.stop_reason,
+        "model": learned.profile.kind,
+        "evaluations": learned.evaluations,
+        "seconds": round(learned.seconds, 4),
+        "final_error": learned.final_error,
+        "converged": learned.converged,
+        "mean_angle_rad": learned.mean_angle_rad,
+        "supervised_cells": int(len(learned.supervised_cells)),
+        "stop_reason": learned.stop_reason,
     }
 
 
 def main(args) -> int:
-    scenario = load_scenario(args.scenario)
-    inputs = [scenario.path, *(d.file for d in scenario.demos)]
+    scenarios = [load_scenario(p) for p in args.scenarios]
+    inputs = [p for sc in scenarios for p in (sc.path, *(d.file for d in sc.demos))]
     with OutputSet(force=args.force, inputs=inputs) as outputs:
         out = outputs.add(args.out)
         rrd = outputs.add(args.rrd) if args.rrd else None
-        problem = build_problem(scenario)
-        demos = training_demos(problem, args)
-        if args.model == "features":
-            fit = learn_features(problem, demos)
-            save_profile(out, make_profile(problem, demos, fit, model="linear on local features"))
-            info = {"evaluations": fit.evaluations, "seconds": round(fit.seconds, 4), "final_error": fit.final_error}
-            info["mean_angle_rad"] = fit.mean_angle_rad
-            result = None
-        else:
-            result, used = learn_cells_with_progress(problem, demos, args)
-            save_profile(out, make_profile(problem, demos, result, **used))
-            info = summary(result)
+        items = []
+        for sc in scenarios:
+            problem = build_problem(sc)
+            items.append((problem, training_demos(problem, args)))
+        learned = learn_with_progress(items, args)
+        save_profile(out, learned.profile)
+        info = summary(learned)
         if rrd is not None:
             from hfnav.sim.rerun_log import RunLog
 
-            with RunLog(rrd, recording_name=f"learn-{scenario.name}") as log:
+            problem, demos = items[0]
+            name = problem.scenario.name
+            with RunLog(rrd, recording_name=f"learn-{name}") as log:
                 log.log_map(problem.grid, problem.cspace)
-                log.log_demos([d.xy_m for d in demos])
-                if result is not None:
-                    log.log_learning(scenario.name, result, problem.cspace)
-                log.send_blueprint([], learning=[scenario.name] if result is not None else [])
+                log.log_demos([d.xy_m for _, demos in items[:1] for d in demos])
+                log.log_learning(name, learned, problem.cspace)
+                log.send_blueprint([], learning=[name])
+    names = ", ".join(sc.name for sc in scenarios)
     if args.json:
-        print(json.dumps({"scenario": scenario.name, "profile": str(args.out), "model": args.model, **info}))
+        print(json.dumps({"scenarios": [sc.name for sc in scenarios], "profile": str(args.out), **info}))
         return 0
-    print(f"learned {scenario.name} ({args.model}): {info['evaluations']} evaluations in {info['seconds']:.2f} s")
-    if result is not None:
-        print(
-            f"  error {info['final_error']:.3g} (threshold reached: {info['reached_threshold']}, {info['stop_reason']})"
-        )
-        print(
-            f"  angle error over {info['supervised_cells']} cells: mean {info['mean_angle_rad']:.4f} rad, "
-            f"max {info['max_angle_rad']:.4f} rad"
-        )
-    else:
-        print(f"  error {info['final_error']:.3g}, mean angle error {info['mean_angle_rad']:.4f} rad")
-    print(f"  profile: {args.out}")
+    print(
+        f"learned a '{args.model}' profile from {names}: {info['evaluations']} evaluations in {info['seconds']:.2f} s"
+    )
+    print(
+        f"  error {info['final_error']:.3g} ({info['stop_reason']}), mean angle error {info['mean_angle_rad']:.4f} rad"
+    )
+    print(f"  over {info['supervised_cells']} supervised cells; profile: {args.out}")
     return 0

@@ -14,13 +14,14 @@ import numpy as np
 from hfnav.planner.field import solve_field
 from hfnav.planner.policy import descent_directions, validity
 from hfnav.planner.profile import load_profile
+from hfnav.planner.travel import travel_frame
 from hfnav.sim.episode import plan_path_xy_m, run_episode
 from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.world import World
 from hfnav.tools.common import InputError, Progress, check_writable_dir, non_negative_float, seed
-from hfnav.tools.learn import add_learning_options, learn_cells_with_progress, summary, training_demos
+from hfnav.tools.learn import add_learning_options, learn_with_progress, summary, training_demos
 from hfnav.tools.output import OutputSet, write_json
 
 
@@ -68,20 +69,26 @@ def main(args) -> int:
             problem = build_problem(scenario, world=world)
             boxes = world.boxes
         rng = np.random.default_rng(args.seed)
-        fields = {"generic": solve_field(problem.cspace.occupied, problem.goal)}
-        learned, demos, used = None, [], {}
+        generic = solve_field(problem.cspace.occupied, problem.goal)
+        fields = {"generic": generic}
+        learned, demos, profile = None, [], None
         if args.profile:
-            prof = load_profile(args.profile)
-            params = prof.params_for(problem.cspace.occupied, problem.goal, problem.resolution_m, str(args.profile))
-            fields["transfer" if prof.kind == "features" else "learned"] = solve_field(
-                problem.cspace.occupied, problem.goal, params
-            )
+            profile = load_profile(args.profile)
             # Score against the scenario's demonstrations; a held-out one where there is no other.
             demos = load_demos(problem, "train") or load_demos(problem, "heldout")
         elif learns:
             demos = training_demos(problem, args)
-            learned, used = learn_cells_with_progress(problem, demos, args)
-            fields["learned"] = solve_field(problem.cspace.occupied, problem.goal, learned.params)
+            learned = learn_with_progress([(problem, demos)], args)
+            profile = learned.profile
+        if profile is not None:
+            params = profile.params_for(
+                problem.cspace,
+                problem.goal,
+                source=str(args.profile or scenario.path),
+                direction=travel_frame(problem.cspace.occupied, problem.goal),
+            )
+            label = "transfer" if args.profile and profile.kind.startswith("features") else "learned"
+            fields[label] = solve_field(problem.cspace.occupied, problem.goal, params)
         start_xy, start_yaw = _start(problem, demos)
         jitter = float(args.start_jitter_m)
         if jitter > 0:
@@ -132,8 +139,8 @@ def main(args) -> int:
                 "inflation_m": problem.inflation_m,
                 "valid_fraction": {label: validity(f).valid_fraction for label, f in fields.items()},
             },
-            "learn": {**summary(learned), **used} if learned is not None else None,
-            "profile": str(args.profile) if args.profile else None,
+            "learn": summary(learned) if learned is not None else None,
+            "profile": {"file": str(args.profile), "kind": profile.kind} if args.profile else None,
             "episodes": [{**ep.metrics(), "realtime_factor": round(ep.realtime_factor, 2)} for ep in episodes],
             "outputs": {key: str(path) for key, path in paths.items()},
         }

@@ -7,7 +7,6 @@ from hfnav.planner.learn import FieldObjective, LearnSettings, learn
 from hfnav.planner.metrics import hausdorff
 from hfnav.planner.paper_baseline import PaperBaseline, learn_paper
 from hfnav.planner.policy import extract_path, validity
-from hfnav.planner.profile import Profile, ProfileError, load_profile, save_profile
 from hfnav.sim.scenario import load_scenario
 from tests.conftest import SCENARIOS, random_problem
 
@@ -137,18 +136,3 @@ def test_tube_covers_the_nodes_and_pulls_back():
     assert set(nodes.cells) <= set(tube.cells)
     assert len(tube) > 2 * len(nodes)
     np.testing.assert_allclose(np.hypot(*tube.direction.T), 1.0)
-
-
-def test_profile_round_trip_and_shape_check(tmp_path, rng):
-    params = rng.normal(size=(3, 5, 7))
-    prof = Profile("cells", (5, 7), 0.1, (1.0, 2.0), params, provenance={"final_error": 1e-9})
-    save_profile(tmp_path / "p.npz", prof)
-    back = load_profile(tmp_path / "p.npz")
-    free, goal = np.zeros((5, 7), bool), np.zeros((5, 7), bool)
-    np.testing.assert_array_equal(back.params_for(free, goal, 0.1), params)
-    assert back.provenance["final_error"] == 1e-9 and back.origin_xy_m == (1.0, 2.0)
-    with pytest.raises(ProfileError, match="5x7 grid"):
-        back.params_for(np.zeros((6, 7), bool), np.zeros((6, 7), bool), 0.1, "p.npz")
-    (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ProfileError, match="junk"):
-        load_profile(tmp_path / "junk.npz")

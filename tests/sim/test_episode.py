@@ -5,14 +5,14 @@ import pytest
 
 from hfnav.planner.field import solve_field
 from hfnav.sim.episode import random_starts, run_episode
-from hfnav.sim.learning import learn_cells, load_demos
+from hfnav.sim.learning import learn_profile, load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from tests.conftest import SCENARIOS
 
 pytestmark = pytest.mark.slow  # simulation-heavy: `make test-fast` leaves these out
 
-INDOOR = ("apartment", "office", "lounge", "gallery")
+INDOOR = ("apartment", "office", "lounge", "gallery", "sandbox")
 
 
 def _problem(name):
@@ -38,8 +38,8 @@ def test_twenty_random_starts_reach_the_goal_without_collision(name):
 def test_learned_field_reproduces_the_driven_demonstration(name):
     problem = _problem(name)
     demos = load_demos(problem)
-    result = learn_cells(problem, demos)
-    field = solve_field(problem.cspace.occupied, problem.goal, result.params)
+    profile = learn_profile([(problem, demos)], "cells").profile  # the product's default
+    field = solve_field(problem.cspace.occupied, problem.goal, profile.params_for(problem.cspace, problem.goal))
     rec = demos[0].recording
     demo_xy = rec.xy_m
     ep = run_episode(

@@ -12,7 +12,7 @@ import pytest
 from hfnav.planner.field import solve_field
 from hfnav.sim.demo_csv import DemoCsvError, read_demo_csv
 from hfnav.sim.episode import run_episode
-from hfnav.sim.learning import learn_cells, load_demos
+from hfnav.sim.learning import learn_profile, load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.teleop import KeyLatch, ScriptError, parse_script
@@ -167,10 +167,11 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     scen.write_text(text)
     problem = build_problem(load_scenario(scen))
     demos = load_demos(problem)
-    result = learn_cells(problem, demos)
+    profile = learn_profile([(problem, demos)], "cells").profile
+    params = profile.params_for(problem.cspace, problem.goal)
     rec = demos[0].recording
     ep = run_episode(
-        problem, solve_field(problem.cspace.occupied, problem.goal, result.params), label="learned",
+        problem, solve_field(problem.cspace.occupied, problem.goal, params), label="learned",
         start_xy_m=rec.xy_m[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=rec.xy_m,
     )  # fmt: skip
     assert ep.reached_goal and ep.collisions == 0

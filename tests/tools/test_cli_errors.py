@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hfnav.planner.grid import OccupancyGrid, save_ros_map
-from hfnav.planner.profile import Profile, save_profile
+from hfnav.planner.profile import GridFingerprint, Profile, save_profile
 from tests.conftest import ROOT, SCENARIOS
 
 GRID = """
@@ -127,7 +127,7 @@ def test_bad_demonstration_csv(tmp_path, tiny, body, needle):
 
 def test_profile_for_another_grid_shape(tmp_path, tiny):
     prof = tmp_path / "other.npz"
-    save_profile(prof, Profile("cells", (7, 9), 1.0, (0.0, 0.0), np.zeros((3, 7, 9))))
+    save_profile(prof, Profile("cells-axis", GridFingerprint((7, 9), 1.0, (0.0, 0.0)), {"params": np.zeros((3, 7, 9))}))
     assert_bad_input(hfnav("run", tiny, "--out", tmp_path / "o", "--profile", prof), "other.npz", "7x9 grid", "6x10")
 
 

@@ -70,11 +70,56 @@ def test_bench_sections_draw_from_the_seed(monkeypatch):
 
         return section
 
-    for key in ("bench_learner", "bench_learner_scale", "bench_solver", "bench_sim"):
-        monkeypatch.setattr(bench.sections, key, record(key))
-    monkeypatch.setattr("hfnav.sim.transfer.bench_transfer", lambda quick, say: [])
+    for _, _, name in bench.SECTIONS:
+        monkeypatch.setattr(bench.sections, name, record(name))
     for s in (0, 0, 1):
         bench.run_bench(True, s, say=lambda _: None)
+    assert len(seen) == len(bench.SECTIONS)
     for draws in seen.values():
         assert draws[0] == draws[1] != draws[2]  # the same seed repeats, another seed differs
-    assert len({draws[0] for draws in seen.values()}) == 4  # each section its own stream
+    assert len({draws[0] for draws in seen.values()}) == len(bench.SECTIONS)  # each section its own stream
+
+
+GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
+BACK_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,7.5,2.5,3.14\n1,7.5,4.5,3.14\n2,4.5,4.5,3.14\n3,2.5,3.5,3.14\n4,2.5,1.5,3.14\n"
+
+
+def _tiny_pair(tmp_path):
+    """The tiny grid driven there and back: two scenarios of one building, with their demos."""
+    (tmp_path / "there.csv").write_text(GOOD_DEMO)
+    (tmp_path / "back.csv").write_text(BACK_DEMO)
+    there = tmp_path / "there.toml"
+    there.write_text(GRID.replace('name = "tiny"', 'name = "there"') + '\n[[demos]]\nfile = "there.csv"\n')
+    back_grid = GRID.replace('name = "tiny"', 'name = "back"').replace("#...##.G.#", "#...##...#")
+    back_grid = back_grid.replace("#........#\n##########", "#.G......#\n##########")
+    back = tmp_path / "back.toml"
+    back.write_text(back_grid + '\n[[demos]]\nfile = "back.csv"\n')
+    return there, back
+
+
+def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
+    there, back = _tiny_pair(tmp_path)
+    for model in ("features", "cells"):
+        out = tmp_path / f"{model}.npz"
+        proc = hfnav("learn", there, back, "--model", model, "--out", out, "--json")
+        assert proc.returncode == 0, proc.stderr
+        info = json.loads(proc.stdout)
+        assert info["scenarios"] == ["there", "back"] and info["model"] == model
+        from hfnav.planner.profile import load_profile
+
+        prof = load_profile(out)
+        assert prof.kind == model and len(prof.provenance["demonstrations"]) == 2
+
+
+def test_a_per_cell_profile_refuses_scenarios_of_different_maps(tmp_path):
+    there, _ = _tiny_pair(tmp_path)
+    other = tmp_path / "other.toml"
+    other.write_text(
+        GRID.replace('name = "tiny"', 'name = "other"').replace("#...##...#", "#....#...#")
+        + '\n[[demos]]\nfile = "there.csv"\n'
+    )
+    out = tmp_path / "p.npz"
+    assert_bad_input(hfnav("learn", there, other, "--model", "cells", "--out", out), "other.toml", "one grid")
+    assert not out.exists()
+    assert_bad_input(hfnav("learn", there, other, "--model", "cells-axis", "--out", out), "one scenario")
+    assert_bad_input(hfnav("learn", there, "--model", "features", "--method", "paper", "--out", out), "cells-axis only")

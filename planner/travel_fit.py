@@ -1,0 +1,342 @@
+"""Fitting the direction-aware preferences of :mod:`hfnav.planner.travel`, exactly.
+
+Each training scene (a grid, its goal and the target directions of its demonstrations) has its
+own travel frame ``d``. The loss is eq. 3 summed over every scene's supervised cells, divided by
+their number, plus penalties. Its gradient is exact: the adjoint of each scene's field gives
+``dL/dt`` (:class:`hfnav.planner.learn.FieldObjective`), :func:`hfnav.planner.travel.drift_params_vjp`
+carries it to the travel-frame drift ``b``, and the chain rule to the model's weights.
+
+* :func:`fit_travel_model` fits a :class:`~hfnav.planner.travel.TravelModel` on any scenes
+  (several maps, several goals, both directions), with L2 on its weights and a stronger L2 on
+  its handed part.
+* :func:`fit_travel_cells` fits a per-cell profile on one grid for one or more goals: a feature
+  model (which carries the preference to other goals and directions) plus a per-cell residual
+  drift with L2 and a graph-Laplacian smoothness between neighbouring free cells (what is
+  particular to the map's places).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from hfnav.planner.demos import Supervision, SupervisionSettings, with_background
+from hfnav.planner.learn import FieldObjective, LearningError, LearnSettings, Recorder
+from hfnav.planner.travel import (
+    TravelCells,
+    TravelModel,
+    TravelSpec,
+    drift_params,
+    drift_params_vjp,
+    travel_features,
+    travel_frame,
+)
+
+__all__ = [
+    "TRAVEL_SUPERVISION",
+    "TravelFit",
+    "TravelFitSettings",
+    "TravelScene",
+    "fit_travel_cells",
+    "fit_travel_model",
+]
+
+# Chosen on the validation pairs (scenarios/transfer/pairs.toml), never on the test cases.
+TRAVEL_SUPERVISION = SupervisionSettings(mode="tube", radius_cell=4.0, pull=0.5)
+
+
+@dataclass(frozen=True)
+class TravelScene:
+    """One training scene: a C-space grid (rows, cols), its goals, cell size and target directions."""
+
+    occupied: np.ndarray
+    goal: np.ndarray
+    resolution_m: float
+    supervision: Supervision
+
+
+@dataclass(frozen=True)
+class TravelFitSettings:
+    """Tuning of the fits (chosen on validation cases; see the README's transfer section).
+
+    Attributes
+    ----------
+    l2 : float
+        Weight of ``l2 / 2 |w|^2`` on a model's even and odd weights.
+    chiral_l2 : float
+        The same for a model's handed weights: larger, so that a profile is handed only where
+        the demonstrations need it.
+    cell_l2 : float
+        Per-cell profile: weight of ``cell_l2 / 2 sum |b_i|^2`` on its residual drift.
+    smooth : float
+        Per-cell profile: weight of ``smooth / 2 sum |b_i - b_j|^2`` over neighbouring free cells.
+        The per-cell penalties are divided by the number of free cells, as the loss is by the
+        number of supervised ones.
+    background : float
+        Weight, relative to a demonstration's cells, of the generic field's own direction as the
+        target at every other cell (every ``background_stride``-th row and column): where the
+        demonstrations say nothing, a model should drive as the generic field does. 0 turns it off.
+    background_stride : int
+    power : float
+        The exponent of eq. 3's ``(1 - cos)^p``. The paper's 3 stresses large errors when every
+        cell has its own parameters; fitting a model, ``(1 - cos)^3 ~ angle^6 / 8`` is so flat
+        near a fit that a strong penalty swamps it; the weights above are scaled to it (all four
+        chosen together on the validation cases).
+    learn : LearnSettings
+        Optimiser, budgets and stopping rule.
+    """
+
+    l2: float = 1e-4
+    chiral_l2: float = 1e-2
+    cell_l2: float = 1.0
+    smooth: float = 10.0
+    background: float = 0.0
+    background_stride: int = 2
+    power: float = 3.0
+    learn: LearnSettings = field(
+        default_factory=lambda: LearnSettings(threshold=0.0, max_evaluations=300, stall_window=25, stall_rtol=1e-4)
+    )
+
+    def __post_init__(self) -> None:
+        if min(self.l2, self.chiral_l2, self.cell_l2, self.smooth) < 0:
+            raise ValueError("l2, chiral_l2, cell_l2 and smooth must be >= 0")
+        if not self.power >= 1:
+            raise ValueError(f"power must be >= 1, got {self.power}")
+
+
+@dataclass
+class TravelFit:
+    """A fitted direction-aware profile and how the fit went.
+
+    ``angle_error_rad`` lists the final angle error of every supervised cell, scene after scene,
+    and ``supervised_cells`` each scene's cells (flat indices).
+    """
+
+    profile: TravelModel | TravelCells
+    evaluations: int
+    seconds: float
+    final_error: float
+    mean_angle_rad: float
+    converged: bool
+    stop_reason: str
+    curve: dict
+    angle_error_rad: np.ndarray
+    supervised_cells: list
+
+
+def _with_background(scene: TravelScene, settings: TravelFitSettings) -> Supervision:
+    if settings.background <= 0:
+        return scene.supervision
+    from hfnav.planner.field import solve_field
+    from hfnav.planner.policy import descent_directions
+
+    generic = descent_directions(solve_field(scene.occupied, scene.goal))
+    k = settings.background_stride
+    mask = np.zeros(scene.occupied.shape, bool)
+    mask[::k, ::k] = True
+    cells = np.flatnonzero((mask & ~scene.occupied & ~scene.goal).ravel())
+    return with_background(scene.supervision, cells, generic.reshape(2, -1)[:, cells].T, settings.background)
+
+
+class _Scene:
+    """One scene's field objective and its travel frame at the objective's cells."""
+
+    def __init__(self, scene: TravelScene, settings: TravelFitSettings):
+        sup = _with_background(scene, settings)
+        self.objective = FieldObjective(scene.occupied, scene.goal, sup, power=settings.power)
+        direction = travel_frame(scene.occupied, scene.goal)
+        self.direction_grid = direction
+        self.d = direction.reshape(2, -1)[:, self.objective.cells]
+
+    def evaluate(self, b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Loss, its gradient in ``b`` (2, n) and the cosines, for the drift ``b`` at the cells.
+
+        A drift whose field falls below what exact learning holds is an infinitely bad point,
+        so the optimiser's line search steps back from it.
+        """
+        t = drift_params(b, self.d)
+        try:
+            loss, grad_t, cos = self.objective.evaluate(t.ravel())
+        except LearningError:
+            return np.inf, np.zeros_like(b), np.full(self.n_supervised, -1.0)
+        return loss, drift_params_vjp(b, self.d, grad_t.reshape(3, -1)), cos
+
+    @property
+    def n_supervised(self) -> int:
+        return len(self.objective.sup_cells)
+
+    @property
+    def weight(self) -> float:
+        """Total weight of the supervised cells (a demonstration's count 1 each)."""
+        return float(self.objective.sup_weight.sum())
+
+
+@dataclass
+class TravelObjective:
+    """The fit's objective: ``value_and_grad(theta) -> (loss, gradient, cos)`` over ``n_params``
+    parameters starting from zero, and ``profile(theta)`` the profile they describe."""
+
+    value_and_grad: Callable
+    n_params: int
+    profile: Callable
+    supervised_cells: list
+
+
+def _objective(scenes: list[_Scene], split, penalty) -> Callable:
+    """The mean loss over ``scenes`` plus ``penalty(theta) -> (value, gradient)``.
+
+    ``split(theta)`` yields, per scene, its drift (2, n) and a function taking that scene's
+    gradient in the drift (2, n) to a gradient in theta.
+    """
+    total = sum(s.weight for s in scenes)
+
+    def value_and_grad(theta):
+        loss, grad = penalty(theta)
+        cos_all = []
+        for s, (b, back) in zip(scenes, split(theta), strict=True):
+            f, g_b, cos = s.evaluate(b)
+            loss += f / total
+            grad = grad + back(g_b / total)
+            cos_all.append(cos)
+        return loss, grad, np.concatenate(cos_all)
+
+    return value_and_grad
+
+
+def _fit(objective: TravelObjective, settings: LearnSettings, progress) -> TravelFit:
+    recorder = Recorder(settings, progress)
+    theta = recorder.minimize(objective.value_and_grad, np.zeros(objective.n_params))
+    profile = objective.profile(theta)
+    loss, _, ang = recorder.best
+    return TravelFit(
+        profile, len(recorder.rows), recorder.curve()["seconds"][-1], float(loss), float(np.mean(ang)),
+        recorder.reason in ("threshold", "stalled"), recorder.reason, recorder.curve(), ang,
+        objective.supervised_cells,
+    )  # fmt: skip
+
+
+class _ModelPart:
+    """The feature model's share of theta: its weights, features per scene and penalty."""
+
+    def __init__(
+        self, scenes: list[TravelScene], prepared: list[_Scene], spec: TravelSpec, settings: TravelFitSettings
+    ):
+        self.spec = spec
+        self.feats = [
+            travel_features(s.occupied, s.goal, s.resolution_m, p.direction_grid, spec, p.objective.cells)
+            for s, p in zip(scenes, prepared, strict=True)
+        ]
+        self.ne, self.no = spec.n_even, spec.n_odd
+        self.n = 2 * self.ne + self.no
+        self.weight = np.concatenate([np.full(self.ne + self.no, settings.l2), np.full(self.ne, settings.chiral_l2)])
+
+    def model(self, w: np.ndarray) -> TravelModel:
+        ne, no = self.ne, self.no
+        return TravelModel(w[:ne], w[ne : ne + no], w[ne + no :], self.spec)
+
+    def drifts(self, w: np.ndarray):
+        """Per scene: the drift (2, n) and the map from its gradient to a gradient in ``w``."""
+        m = self.model(w)
+        for f in self.feats:
+            yield m.drift(f), lambda g, f=f: np.concatenate([g[0] @ f.even.T, g[1] @ f.odd.T, g[1] @ f.even.T])
+
+    def penalty(self, w: np.ndarray) -> tuple[float, np.ndarray]:
+        return 0.5 * float(self.weight @ w**2), self.weight * w
+
+
+def model_objective(scenes: list[TravelScene], *, spec: TravelSpec, settings: TravelFitSettings) -> TravelObjective:
+    """The objective of a :class:`TravelModel` on one or more scenes (any maps, goals, directions)."""
+    prepared = [_Scene(s, settings) for s in scenes]
+    part = _ModelPart(scenes, prepared, spec, settings)
+    return TravelObjective(
+        _objective(prepared, part.drifts, part.penalty), part.n, part.model, [p.objective.sup_cells for p in prepared]
+    )
+
+
+def fit_travel_model(
+    scenes: list[TravelScene],
+    *,
+    spec: TravelSpec | None = None,
+    settings: TravelFitSettings | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> TravelFit:
+    """Fit a :class:`TravelModel` on one or more scenes (any maps, goals and directions)."""
+    settings = settings or TravelFitSettings()
+    objective = model_objective(scenes, spec=spec or TravelSpec(), settings=settings)
+    return _fit(objective, settings.learn, progress)
+
+
+def _laplacian(free: np.ndarray) -> sp.csr_matrix:
+    """Graph Laplacian (n, n) of the 4-neighbour graph of the free cells, in flat-index order."""
+    index = np.full(free.shape, -1)
+    index[free] = np.arange(int(free.sum()))
+    across = free[:, :-1] & free[:, 1:]
+    along = free[:-1, :] & free[1:, :]
+    i = np.concatenate([index[:, :-1][across], index[:-1, :][along]])
+    j = np.concatenate([index[:, 1:][across], index[1:, :][along]])
+    n = int(free.sum())
+    adj = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    adj = adj + adj.T
+    return (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
+
+
+def cells_objective(
+    scenes: list[TravelScene], *, settings: TravelFitSettings, spec: TravelSpec | None = None
+) -> TravelObjective:
+    """The objective of a per-cell profile (a feature model plus a per-cell residual drift) on
+    one grid, for demonstrations toward one or more goals on it."""
+    shape = scenes[0].occupied.shape
+    if any(s.occupied.shape != shape or (s.occupied != scenes[0].occupied).any() for s in scenes):
+        raise ValueError("a per-cell profile is learned on one grid: every scene must have the same occupancy")
+    prepared = [_Scene(s, settings) for s in scenes]
+    part = _ModelPart(scenes, prepared, spec or TravelSpec(), settings)
+    free = ~scenes[0].occupied
+    cells = np.flatnonzero(free)
+    where = np.full(free.size, -1)
+    where[cells] = np.arange(len(cells))
+    slots = [where[p.objective.cells] for p in prepared]
+    lap = _laplacian(free)
+    n, m = len(cells), part.n
+
+    def split(theta):
+        residual = theta[m:].reshape(2, n)
+        for (b, back_w), k in zip(part.drifts(theta[:m]), slots, strict=True):
+
+            def back(g, k=k, back_w=back_w):
+                out = np.zeros((2, n))
+                out[:, k] = g
+                return np.concatenate([back_w(g), out.ravel()])
+
+            yield b + residual[:, k], back
+
+    def penalty(theta):
+        value, grad_w = part.penalty(theta[:m])
+        # Means over the free cells, like the loss over the supervised ones, so the weights do
+        # not depend on the size of the map.
+        r = theta[m:].reshape(2, n)
+        lr = np.stack([lap @ r[0], lap @ r[1]])
+        value += (0.5 * settings.cell_l2 * float((r * r).sum()) + 0.5 * settings.smooth * float((r * lr).sum())) / n
+        return value, np.concatenate([grad_w, (settings.cell_l2 * r + settings.smooth * lr).ravel() / n])
+
+    def profile(theta):
+        residual = np.zeros((2, free.size))
+        residual[:, cells] = theta[m:].reshape(2, n)
+        return TravelCells(part.model(theta[:m]), residual.reshape(2, *shape))
+
+    return TravelObjective(
+        _objective(prepared, split, penalty), m + 2 * n, profile, [p.objective.sup_cells for p in prepared]
+    )
+
+
+def fit_travel_cells(
+    scenes: list[TravelScene],
+    *,
+    settings: TravelFitSettings | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> TravelFit:
+    """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it."""
+    settings = settings or TravelFitSettings()
+    return _fit(cells_objective(scenes, settings=settings), settings.learn, progress)

@@ -1,0 +1,189 @@
+"""Direction-aware preferences: the drift parametrisation, exact gradients, completeness, symmetry."""
+
+import numpy as np
+import pytest
+
+from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
+from hfnav.planner.field import solve_field, weights
+from hfnav.planner.policy import descent_directions, validity
+from hfnav.planner.travel import (
+    MAX_BACKWARD_DRIFT,
+    MAX_DRIFT,
+    TravelCells,
+    TravelModel,
+    TravelSpec,
+    drift_anisotropy,
+    drift_params,
+    drift_params_vjp,
+    travel_frame,
+)
+from hfnav.planner.travel_fit import TravelFitSettings, TravelScene, cells_objective, model_objective
+from tests.conftest import random_problem
+
+
+def _room(rng, rows=14, cols=20):
+    occ = np.zeros((rows, cols), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    occ[4:10, 8:11] = True
+    occ |= rng.random(occ.shape) < 0.03
+    goal = np.zeros_like(occ)
+    goal[7, cols - 3] = True
+    occ[goal] = False
+    occ[7, 2] = False
+    return occ, goal
+
+
+def _random_model(rng, spec, scale=0.3, chiral=True):
+    return TravelModel(
+        rng.normal(scale=scale, size=spec.n_even),
+        rng.normal(scale=scale, size=spec.n_odd),
+        rng.normal(scale=scale, size=spec.n_even) if chiral else np.zeros(spec.n_even),
+        spec,
+    )
+
+
+def test_drift_gives_convex_weights_whose_mean_step_points_along_it(rng):
+    b = rng.normal(scale=2.0, size=(2, 500))
+    heading = rng.uniform(-np.pi, np.pi, 500)
+    d = np.stack([np.cos(heading), np.sin(heading)])
+    w = weights(drift_params(b, d)[:, :, None])[..., 0]
+    assert (w > 0).all() and np.allclose(w.sum(axis=0), 1.0, atol=1e-14)
+    step = np.stack([w[1] - w[0], w[3] - w[2]])  # (E - W, N - S)
+    f = np.where(
+        b[0] >= 0, MAX_DRIFT * np.tanh(b[0] / MAX_DRIFT), MAX_BACKWARD_DRIFT * np.tanh(b[0] / MAX_BACKWARD_DRIFT)
+    )
+    lat = MAX_DRIFT * np.tanh(b[1] / MAX_DRIFT)
+    beta = np.stack([f * d[0] - lat * d[1], f * d[1] + lat * d[0]])
+    cross = step[0] * beta[1] - step[1] * beta[0]
+    assert np.abs(cross).max() <= 1e-12 * np.abs(beta).max()  # the same direction, at any heading
+    assert ((step * beta).sum(axis=0) > 0).all()
+    expected = np.hypot(*beta) / (np.sqrt(1 + beta[0] ** 2) + np.sqrt(1 + beta[1] ** 2))
+    np.testing.assert_allclose(np.hypot(*step), expected, rtol=1e-12)
+
+
+def test_anisotropy_of_the_stencil_is_small_for_moderate_drifts():
+    assert drift_anisotropy(1.0) < 0.015
+    assert 0.10 < drift_anisotropy(3.0) < 0.12
+
+
+def test_vector_jacobian_product_matches_finite_differences(rng):
+    b = rng.normal(size=(2, 40))
+    heading = rng.uniform(-np.pi, np.pi, 40)
+    d = np.stack([np.cos(heading), np.sin(heading)])
+    g = rng.normal(size=(3, 40))
+    got = drift_params_vjp(b, d, g)
+    eps = 1e-6
+    for k in range(2):
+        e = np.zeros_like(b)
+        e[k] = eps
+        fd = ((drift_params(b + e, d) - drift_params(b - e, d)) * g).sum(axis=0) / (2 * eps)
+        np.testing.assert_allclose(got[k], fd, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", range(3))
+def test_the_adjoint_gradient_through_both_models_is_exact(case):
+    rng = np.random.default_rng([20261213, case])
+    occ, goal = _room(rng)
+    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    sup = supervision_from_demos(
+        [demo], occ, goal, SupervisionSettings(mode="tube", radius_cell=2.0, pull=0.5), allow_blocked=True
+    )
+    scene = TravelScene(occ, goal, 0.1, sup)
+    settings = TravelFitSettings(l2=1e-3, chiral_l2=1e-2, cell_l2=1e-2, smooth=1e-2)
+    for objective in (
+        model_objective([scene, scene], spec=TravelSpec(), settings=settings),
+        cells_objective([scene], settings=settings),
+    ):
+        theta = rng.normal(scale=0.3, size=objective.n_params)
+        _, grad, _ = objective.value_and_grad(theta)
+        probe = rng.choice(objective.n_params, size=min(30, objective.n_params), replace=False)
+        eps = 1e-6
+        fd = []
+        for k in probe:
+            e = np.zeros_like(theta)
+            e[k] = eps
+            fd.append((objective.value_and_grad(theta + e)[0] - objective.value_and_grad(theta - e)[0]) / (2 * eps))
+        fd = np.array(fd)
+        assert np.max(np.abs(fd - grad[probe])) <= 1e-6 * np.max(np.abs(fd))
+
+
+def test_every_direction_aware_field_is_complete(rng):
+    spec = TravelSpec()
+    for _ in range(40):
+        occ, goal, _ = random_problem(rng, t_max=1.0)
+        if not (~occ & ~goal).any():
+            continue
+        model = _random_model(rng, spec, scale=float(rng.uniform(0.1, 3.0)))
+        for params in (
+            model.params(occ, 0.1, goal),
+            TravelCells(model, rng.normal(scale=3.0, size=(2, *occ.shape))).params(occ, 0.1, goal),
+        ):
+            assert np.isfinite(params).all()
+            assert validity(solve_field(occ, goal, params)).valid_fraction == 1.0
+
+
+def _directions(occ, goal, model):
+    return descent_directions(solve_field(occ, goal, model.params(occ, 0.1, goal)))
+
+
+def test_a_model_turns_with_the_room(rng):
+    """Rotating a room by 90 degrees rotates the learned field's directions with it."""
+    occ, goal = _room(rng)
+    model = _random_model(rng, TravelSpec())
+    base = _directions(occ, goal, model)
+    for k in (1, 2, 3):
+        got = _directions(np.rot90(occ, k), np.rot90(goal, k), model)
+        # np.rot90 of a grid whose rows grow with y turns the world clockwise: (dx, dy) -> (dy, -dx).
+        expect = np.rot90(base, k, axes=(1, 2))
+        for _ in range(k):
+            expect = np.stack([expect[1], -expect[0]])
+        angle = np.arccos(np.clip((got * expect).sum(axis=0), -1, 1))
+        valid = np.abs(expect).sum(axis=0) > 0
+        assert np.median(angle[valid]) < 1e-9 and np.percentile(angle[valid], 95) < 1e-6
+
+
+def test_mirror_images_need_the_handed_part(rng):
+    occ, goal = _room(rng)
+    spec = TravelSpec()
+    mirrored = (occ[::-1], goal[::-1])
+
+    def mirror(d):
+        return np.stack([d[0][::-1], -d[1][::-1]])
+
+    def angles(model):
+        got, expect = _directions(*mirrored, model), mirror(_directions(occ, goal, model))
+        valid = np.abs(expect).sum(axis=0) > 0
+        return np.arccos(np.clip((got * expect).sum(axis=0), -1, 1))[valid]
+
+    achiral = _random_model(rng, spec, chiral=False)
+    assert np.percentile(angles(achiral), 99) < 1e-6  # mirror-equivariant
+    handed = TravelModel(achiral.fwd, achiral.lat, rng.normal(scale=0.5, size=spec.n_even), spec)
+    assert np.percentile(angles(handed), 50) > 1e-3  # a handed model is not
+
+
+def test_a_per_cell_drift_reverses_with_the_goal(rng):
+    """In a corridor, a drift to the left of travel keeps the path right both ways."""
+    occ = np.ones((9, 40), bool)
+    occ[2:7, 1:39] = False
+    left = np.zeros((2, *occ.shape))
+    left[1] = 0.8
+    spec = TravelSpec()
+    cells = TravelCells(TravelModel(np.zeros(spec.n_even), np.zeros(spec.n_odd), np.zeros(spec.n_even), spec), left)
+    for goal_col, start, right_rows in ((37, (2.0, 4.0), (2, 3)), (2, (37.0, 4.0), (5, 6))):  # east, west
+        goal = np.zeros_like(occ)
+        goal[4, goal_col] = True
+        field = solve_field(occ, goal, cells.params(occ, 0.1, goal))
+        from hfnav.planner.policy import extract_path
+
+        path = extract_path(field, start).xy_cell
+        middle = path[(path[:, 0] > 10) & (path[:, 0] < 30)]
+        assert len(middle) and np.isin(np.round(middle[:, 1]).astype(int), right_rows).all()
+
+
+def test_travel_frame_points_toward_the_goal():
+    occ = np.ones((7, 30), bool)
+    occ[1:6, 1:29] = False
+    goal = np.zeros_like(occ)
+    goal[3, 27] = True
+    d = travel_frame(occ, goal)
+    assert (d[0, 3, 2:26] > 0.99).all()
