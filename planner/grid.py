@@ -237,7 +237,9 @@ def _read_grey_image(path: Path, *, max_pixels: int = MAX_MAP_PIXELS) -> np.ndar
             return np.asarray(img.convert("L"), dtype=np.uint8)
     except MapFormatError:
         raise
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
+    except Image.DecompressionBombError:
+        raise MapFormatError(f"{path}: more pixels than the {max_pixels:,} a map may have") from None
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise MapFormatError(f"{path}: cannot read the map image ({exc})") from None
 
 

@@ -93,7 +93,7 @@ class TravelFitSettings:
     chiral_l2: float = 1e-2
     cell_l2: float = 1.0
     smooth: float = 10.0
-    background: float = 0.0
+    background: float = 0.1
     background_stride: int = 2
     power: float = 3.0
     learn: LearnSettings = field(

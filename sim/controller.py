@@ -10,7 +10,10 @@ Pure logic (no PyBullet): poses in, ``(v, omega)`` out.
   a rectangle whose corners swing out when it turns in a doorway. Each tick, a small set of
   commands around the tracking command is rolled out over ``check_horizon_s`` and the one
   closest to it whose footprint keeps ``footprint_margin_m`` from every obstacle is taken (the
-  obstacle-footprint critic of DWB-style controllers). ``footprint_check = false`` turns it off.
+  obstacle-footprint critic of DWB-style controllers). Driving on (at 0.1 m/s or more) it prefers
+  commands that keep ``comfort_margin_m`` (0.10 m) and falls back to the hard
+  ``footprint_margin_m`` only where no command can, as in a tight doorway; turning in place keeps
+  the hard margin. ``footprint_check = false`` turns it off.
 * Stopping: inside ``goal_radius_m`` the controller latches a stop and never restarts. Regulated
   Pure Pursuit oscillates at the goal because the look-ahead point collapses onto a goal the
   robot has overshot and it turns back; here the look-ahead never extends past the goal, the
@@ -46,6 +49,7 @@ class ControllerSettings:
     footprint_check: bool = True
     check_horizon_s: float = 1.2
     footprint_margin_m: float = 0.04
+    comfort_margin_m: float = 0.10
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.control_rate_hz <= 50.0:
@@ -211,17 +215,27 @@ class PathTracker:
                 + offsets @ np.array([[math.cos(yaw_rad), math.sin(yaw_rad)], [-math.sin(yaw_rad), math.cos(yaw_rad)]])
             ).min()
         )
-        need = min(s.footprint_margin_m, now)  # keep the margin, or (inside it already) get no closer
+        # Keep the comfort margin where some command can, else the hard margin; inside a margin
+        # already, get no closer.
+        comfort, hard = min(s.comfort_margin_m, now), min(s.footprint_margin_m, now)
         # Try the candidates cheapest first, a few at a time: most ticks the tracking command
-        # itself is safe, and the first safe one in cost order is the answer.
+        # itself keeps the comfort margin, and the first in cost order that does is the answer.
         cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
         order = np.argsort(cost, kind="stable")
+        worst = np.full(len(order), -np.inf)
+        moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort
         for lo, hi in ((0, 1), (1, 7), (7, len(order))):
             batch = order[lo:hi]
-            ok = self._rollout(xy_m, yaw_rad, cands[batch], clearance_fn, offsets) >= need
-            if ok.any():
-                k = batch[int(np.argmax(ok))]
+            worst[lo:hi] = self._rollout(xy_m, yaw_rad, cands[batch], clearance_fn, offsets)
+            # The comfort margin is for driving along things; turning in place keeps the hard one.
+            slow = np.abs(cands[batch, 0]) < 0.1
+            keeps = moving[lo:hi] & ((worst[lo:hi] >= comfort) | (slow & (worst[lo:hi] >= hard)))
+            if keeps.any():
+                k = batch[int(np.argmax(keeps))]
                 return float(cands[k, 0]), float(cands[k, 1])
+        if (worst >= hard).any():
+            k = order[int(np.argmax(worst >= hard))]
+            return float(cands[k, 0]), float(cands[k, 1])
         return 0.0, 0.0
 
     def _rollout(self, xy_m, yaw_rad, cands, clearance_fn, offsets) -> np.ndarray:

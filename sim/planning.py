@@ -105,12 +105,37 @@ def inflation_radius_m(scenario: Scenario) -> float:
     return 0.0 if scenario.grid_only else scenario.chair.inflation_radius_m
 
 
+def _check_size(shape, resolution_m: float, max_cells: int | None, where) -> None:
+    rows, cols = shape
+    if max_cells is not None and rows * cols > max_cells:
+        raise TaskError(
+            f"{where}: a {rows}x{cols} grid at {resolution_m:g} m ({rows * cols:,} cells) is more than the "
+            f"{max_cells:,} this machine's memory can solve; use a coarser resolution_m, tighter bounds, "
+            "or pass --max-memory-gb"
+        )
+
+
+def _measure(world, scenario: Scenario, max_cells: int | None) -> OccupancyGrid:
+    """Ray-cast the scenario's grid, refusing one too large to solve or with nothing measured."""
+    _, shape, res = world.grid_frame(scenario.grid)
+    _check_size(shape, res, max_cells, scenario.path)
+    grid = world.ray_cast_occupancy(scenario.grid)
+    if not grid.occupied.any() and world.static_bodies:
+        top = float(world.static_aabb()[1][2])
+        raise TaskError(
+            f"{scenario.path}: no obstacle was measured: [grid] floor_threshold_m = "
+            f"{scenario.grid.floor_threshold_m:g} m is above every obstacle (the tallest reaches {top:.2f} m)"
+        )
+    return grid
+
+
 def build_problem(
     scenario: Scenario,
     *,
     resolution_m: float | None = None,
     inflate_m: float | None = None,
     world=None,
+    max_cells: int | None = None,
 ) -> PlanningProblem:
     """Build the planning problem of a scenario.
 
@@ -124,6 +149,8 @@ def build_problem(
         C-space inflation radius (default: :func:`inflation_radius_m`).
     world : sim.world.World, optional
         An open world of this scenario to ray-cast in; one is built (and closed) when omitted.
+    max_cells : int, optional
+        Refuse a grid with more cells (checked before it is ray cast), naming its size.
     """
     where = scenario.path
     if resolution_m is not None and resolution_m != scenario.grid.resolution_m:
@@ -137,14 +164,15 @@ def build_problem(
         raise TaskError(f"{where}: the inflation radius must be >= 0 metres, got {inflation}")
     if scenario.grid_only:
         grid, goal = scenario.cell_grid()
+        _check_size(grid.shape, grid.resolution_m, max_cells, where)
     else:
         if world is None:
             from hfnav.sim.world import World
 
             with World(scenario) as w:
-                grid = w.ray_cast_occupancy(scenario.grid)
+                grid = _measure(w, scenario, max_cells)
         else:
-            grid = world.ray_cast_occupancy(scenario.grid)
+            grid = _measure(world, scenario, max_cells)
         goal = np.zeros(grid.shape, bool)
     cspace = grid.inflate(inflation)
     for k, gxy in enumerate(scenario.task.goal_xy_m):

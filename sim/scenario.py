@@ -205,14 +205,24 @@ def _scene(s: Table, base: Path) -> Scene:
         urdf = t.string("urdf")
         if not urdf:
             raise ScenarioError(f"{s.path}: '{t.where}' needs urdf")
-        local = base / urdf
-        models.append(read_table(Model, t, given={"urdf": str(local) if local.is_file() else urdf}))
+        models.append(read_table(Model, t, given={"urdf": _model_file(urdf, base, t)}))
     map_name = s.string("map")
     given = {"map": base / map_name if map_name else None, "walls": walls, "boxes": boxes, "models": tuple(models)}
     scene = read_table(Scene, s, given=given)
     if scene.map is not None and not scene.map.is_file():
         raise ScenarioError(f"{s.path}: 'scene.map' file not found: {scene.map}")
     return scene
+
+
+def _model_file(urdf: str, base: Path, t: Table) -> str:
+    """A model's URDF: a file beside the scenario, or one inside pybullet_data, checked now so
+    that a wrong path is an input error, not a crash in PyBullet's C++."""
+    from hfnav.sim import pybullet_data_path
+
+    for candidate in (base / urdf, Path(pybullet_data_path()) / urdf):
+        if candidate.is_file() and candidate.suffix.lower() == ".urdf":
+            return str(candidate)
+    raise t.fail("urdf", f"must name a .urdf file beside the scenario or inside pybullet_data, got {urdf!r}")
 
 
 def _task(t: Table) -> Task:
@@ -251,8 +261,8 @@ def _scene_from(s: Table, base: Path, seen: tuple[Path, ...]) -> Scenario | None
 
 
 def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
+    top = Table(_read_toml(path), "", path, ScenarioError)  # read first: it refuses links that loop
     seen = (*seen, path.resolve())
-    top = Table(_read_toml(path), "", path, ScenarioError)
     base = path.parent
     name = top.string("name")
     if not name:

@@ -7,13 +7,12 @@ identical numbers, in the same order.
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["SweepTask", "aggregate", "plan_tasks", "run_sweep", "run_task"]
+__all__ = ["SweepError", "SweepTask", "aggregate", "plan_tasks", "run_sweep", "run_task"]
 
 
 @dataclass(frozen=True)
@@ -81,18 +80,49 @@ def run_task(task: SweepTask) -> dict:
     return metrics
 
 
+class SweepError(ValueError):
+    """The sweep's backend cannot be started (a Ray address that does not answer, ...)."""
+
+
+def _die_with_parent() -> None:
+    """Worker initialiser: on Linux, ask the kernel to end this process when its parent dies
+    (even by SIGKILL), so no worker outlives the sweep."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles interrupts and ends the pool
+
+
 def run_sweep(tasks: list[SweepTask], *, workers: int = 1, ray_address: str | None = None, progress=None) -> list[dict]:
-    """Run the tasks; results come back in task order whatever the backend."""
+    """Run the tasks; results come back in task order whatever the backend.
+
+    An interrupt (SIGINT, or SIGTERM turned into one by the command) ends every worker: the
+    process pool is terminated, and a Ray instance started here (``local``) is shut down.
+    """
     if ray_address is not None:
         import ray
 
-        if ray_address == "local":
-            ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=ray_address, log_to_driver=False)
+        from hfnav.sim import quiet_c_output
+
+        try:
+            with quiet_c_output():  # Ray's C++ client logs every retry to stderr
+                if ray_address == "local":
+                    ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+                else:
+                    ray.init(address=ray_address, log_to_driver=False)
+        except Exception as exc:  # Ray raises ConnectionError, ValueError, RuntimeError, ...
+            raise SweepError(f"--ray {ray_address}: cannot start or reach Ray ({type(exc).__name__}: {exc})") from None
         try:
             remote = ray.remote(run_task)
-            results = ray.get([remote.remote(t) for t in tasks])
+            refs = [remote.remote(t) for t in tasks]
+            results = []
+            for n, ref in enumerate(refs):
+                results.append(ray.get(ref))
+                if progress:
+                    progress(n + 1)
         finally:
             ray.shutdown()
     elif workers <= 1:
@@ -104,9 +134,11 @@ def run_sweep(tasks: list[SweepTask], *, workers: int = 1, ray_address: str | No
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        # Pool (not ProcessPoolExecutor): leaving its block terminates the workers at once, where an
+        # executor would first wait for every task already handed to it.
+        with mp.get_context("spawn").Pool(workers, initializer=_die_with_parent) as pool:
             results = []
-            for n, r in enumerate(pool.map(run_task, tasks, chunksize=1)):
+            for n, r in enumerate(pool.imap(run_task, tasks, chunksize=1)):
                 results.append(r)
                 if progress:
                     progress(n + 1)

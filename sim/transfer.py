@@ -145,9 +145,14 @@ def evaluate_pair(
     travel: TravelFitSettings | None = None,
     supervision=None,
     say=lambda s: None,
+    drives: dict | None = None,
 ) -> list[dict]:
     """Rows of ``{pair, variant, split, method, reached_goal, collisions, hausdorff_to_heldout_m,
-    min_clearance_m, demo_min_clearance_m, learn_seconds, valid_fraction}`` for the pair's cases."""
+    min_clearance_m, demo_min_clearance_m, learn_seconds, valid_fraction}`` for the pair's cases.
+
+    ``drives``, if given, receives per ``(variant, method)`` the case's problem, the held-out
+    demonstration (n, 2) and the driven path (m, 2), for figures.
+    """
     from hfnav.sim.episode import run_episode
     from hfnav.sim.learning import load_demos
 
@@ -200,6 +205,8 @@ def evaluate_pair(
                     "valid_fraction": None if method == "maxent_irl" else validity(field).valid_fraction,
                 }
                 rows.append(row)
+                if drives is not None:
+                    drives[(case.variant, method)] = (b, demo_xy, ep.xy_m)
                 say(
                     f"  {pair.name:<15} {case.variant:<10} {method:<13} reached {ep.reached_goal!s:<5} "
                     f"collisions {ep.collisions}  Hausdorff {row['hausdorff_to_heldout_m']}  clearance {row['min_clearance_m']}"
@@ -207,12 +214,80 @@ def evaluate_pair(
     return rows
 
 
-def bench_transfer(quick: bool, say=print, *, splits=("test", "validation")) -> list[dict]:
-    """Every pair, case and method; ``quick`` drops the slow MaxEnt IRL baseline and the rotations."""
+def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), drives: dict | None = None) -> list[dict]:
+    """Every pair, case and method; ``quick`` drops the slow MaxEnt IRL baseline and the rotations.
+
+    ``drives`` (optional) receives each pair's driven paths: ``drives[pair][(variant, method)]``.
+    """
     methods = tuple(m for m in METHODS if not (quick and m == "maxent_irl"))
     rows = []
     for pair in load_pairs():
         if quick:
             pair = Pair(pair.name, pair.train, tuple(c for c in pair.cases if not c.rotate_deg), pair.train_role)
-        rows += evaluate_pair(pair, methods=methods, splits=splits, say=say)
+        keep = drives.setdefault(pair.name, {}) if drives is not None else None
+        rows += evaluate_pair(pair, methods=methods, splits=splits, say=say, drives=keep)
     return rows
+
+
+# -- choosing the hyperparameters, on validation cases only --------------------------------------
+
+# The last of the two sweeps that chose the shipped settings (README "Transfer"): an earlier sweep
+# over l2 (1e-4 to 1e-2), chiral_l2 (1e-4 to 1e-1), power (1, 3) and the tube (2, 4 cells) picked
+# power 3 and a 4-cell tube; this one adds the background weight.
+FEATURE_GRID = tuple(
+    {"l2": l2, "chiral_l2": c, "background": bg, "power": 3.0, "radius_cell": 4.0}
+    for bg in (0.0, 0.1, 0.3, 1.0)
+    for l2, c in ((1e-4, 1e-2), (1e-3, 1e-2), (1e-4, 1e-1), (1e-3, 1e-1))
+)
+CELLS_GRID = tuple({"cell_l2": a, "smooth": b} for a in (1e-2, 1e-1, 1.0, 10.0) for b in (1e-2, 1e-1, 1.0, 10.0))
+
+
+def select_hyperparameters(kind: str, grid=None, say=lambda s: None) -> dict:
+    """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
+    mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
+    without collision. ``kind`` is "features" (the transfer model, on the preferences' validation
+    cases) or "cells" (the per-cell profile, on its own validation pair)."""
+    from dataclasses import replace
+
+    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
+
+    grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
+    method = "transfer" if kind == "features" else "cells"
+    pairs = [p for p in load_pairs() if (p.train_role != "train") == (kind == "cells")]
+    rows = []
+    for cfg in grid:
+        fit = {k: v for k, v in cfg.items() if k != "radius_cell"}
+        sup = replace(TRAVEL_SUPERVISION, radius_cell=cfg.get("radius_cell", TRAVEL_SUPERVISION.radius_cell))
+        cases: dict = {}
+        for pair in pairs:
+            for r in evaluate_pair(
+                pair,
+                methods=("generic", method),
+                splits=("validation",),
+                travel=replace(TravelFitSettings(), **fit),
+                supervision=sup,
+            ):
+                cases.setdefault((r["pair"], r["variant"]), {})[r["method"]] = r
+        ratios = [c[method]["hausdorff_to_heldout_m"] / c["generic"]["hausdorff_to_heldout_m"] for c in cases.values()]
+        ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
+        rows.append(
+            {
+                "settings": cfg,
+                "mean_ratio": round(float(np.mean(ratios)), 4),
+                "ratios": [round(x, 3) for x in ratios],
+                "all_reached": ok,
+            }
+        )
+        say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}")
+    best = min((r for r in rows if r["all_reached"]), key=lambda r: r["mean_ratio"])
+    shipped = TravelFitSettings()
+    shipped_cfg = {
+        k: getattr(shipped, k) if k != "radius_cell" else TRAVEL_SUPERVISION.radius_cell for k in best["settings"]
+    }
+    return {
+        "kind": kind,
+        "rows": rows,
+        "selected": best["settings"],
+        "shipped": shipped_cfg,
+        "agrees": best["settings"] == shipped_cfg,
+    }

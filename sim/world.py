@@ -19,7 +19,7 @@ import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid, load_ros_map
 from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP
-from hfnav.sim.scenario import GridSpec, Scenario
+from hfnav.sim.scenario import GridSpec, Scenario, ScenarioError
 
 __all__ = ["RAY_BATCH", "SceneBox", "World", "merge_rectangles"]
 
@@ -143,14 +143,17 @@ class World:
             self.add_box(centre, ((c1 - c0) * res, (r1 - r0) * res, height_m), label=label)
 
     def add_model(self, urdf: str, position_m, yaw_rad: float, scale: float) -> int:
+        from hfnav.sim import quiet_c_output
+
         pb = self.pb
         try:
-            body = pb.loadURDF(
-                urdf, list(position_m), pb.getQuaternionFromEuler([0, 0, yaw_rad]),
-                useFixedBase=True, globalScaling=scale, physicsClientId=self.client,
-            )  # fmt: skip
+            with quiet_c_output():
+                body = pb.loadURDF(
+                    urdf, list(position_m), pb.getQuaternionFromEuler([0, 0, yaw_rad]),
+                    useFixedBase=True, globalScaling=scale, physicsClientId=self.client,
+                )  # fmt: skip
         except pb.error:
-            raise FileNotFoundError(f"cannot load model '{urdf}' (a path, or a file inside pybullet_data)") from None
+            raise ScenarioError(f"{self.scenario.path}: cannot load the model '{urdf}' (not a valid URDF)") from None
         for link in range(-1, pb.getNumJoints(body, physicsClientId=self.client)):
             pb.setCollisionFilterGroupMask(body, link, SCENE_GROUP, -1, physicsClientId=self.client)
         self.static_bodies.append(body)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hfnav.tools import bench_sections as sections
-from hfnav.tools.common import seed
+from hfnav.tools.common import InputError, seed
 from hfnav.tools.output import OutputSet, write_json
 
 
@@ -31,15 +31,21 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE.json", help="results; FILE.md gets the tables")
     p.add_argument("--seed", type=seed, default=0, help="seed of the synthetic maps and random starts")
     p.add_argument("--force", action="store_true", help="overwrite existing FILE.json and FILE.md")
+    p.add_argument("--figures", type=Path, metavar="DIR", help="also draw the README's transfer figure into DIR")
 
 
 def main(args) -> int:
     with OutputSet(force=args.force) as outputs:
         out, md = outputs.add(args.out), outputs.add(args.out.with_suffix(".md"))
+        figure = outputs.add(args.figures / "transfer_keep_right.png") if args.figures else None
         result = run_bench(args.quick, args.seed, say=lambda msg: print(msg, flush=True))
         write_json(out, result)
         text = markdown(result)
         md.write_text(text)
+        if figure is not None and not sections.transfer_figure(figure):
+            raise InputError(
+                "--figures: the transfer section drew no keep_right return trip or rotation (with --quick?)"
+            )
     print(text)
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
     return 0
@@ -52,6 +58,7 @@ SECTIONS = (
     ("sim", "simulation", "bench_sim"),
     ("transfer", "transfer: return trips, rotated rooms, new places", "bench_transfer"),
     ("profile_safety", "learned profiles on random start and goal pairs", "bench_profile_safety"),
+    ("transfer_selection", "transfer hyperparameters, chosen on the validation cases", "bench_transfer_selection"),
 )
 
 
@@ -188,6 +195,11 @@ def transfer_markdown(result: dict) -> list[str]:
             lines.append(
                 f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"
             )
+    for sel in result.get("transfer_selection") or []:
+        best = min(sel["rows"], key=lambda r: r["mean_ratio"] if r["all_reached"] else float("inf"))
+        lines += ["", f"**Hyperparameters of the {sel['kind']} model, chosen on validation cases only**: "
+                  f"{len(sel['rows'])} settings tried; the best, {sel['selected']}, has a mean ratio to the generic "
+                  f"field of {best['mean_ratio']:.3f}; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} that setting."]  # fmt: skip
     safety = result.get("profile_safety") or []
     if safety:
         lines += ["", "**Learned profiles on random start and goal pairs** (per scene and profile)", ""]

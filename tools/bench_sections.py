@@ -313,8 +313,43 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
     return profile_safety(scenes, profiles, pairs=2 if quick else 20, rng=rng, say=say)
 
 
+DRIVES: dict = {}  # the last transfer section's driven paths, for figures
+
+
 def bench_transfer(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     """Every pair, case and method of ``scenarios/transfer/pairs.toml`` (deterministic: no random choice)."""
     from hfnav.sim.transfer import bench_transfer as run
 
-    return run(quick, say)
+    DRIVES.clear()
+    return run(quick, say, drives=DRIVES)
+
+
+def transfer_figure(path, pair: str = "keep_right", variants=("reverse", "rot30")) -> bool:
+    """Draw the README's transfer figure from the last transfer section; False if it has not run."""
+    from hfnav.tools.figures import drives_figure
+
+    drives = DRIVES.get(pair, {})
+    panels = []
+    for variant in variants:
+        got = {m: drives[(variant, m)] for m in ("generic", "transfer_axis", "transfer") if (variant, m) in drives}
+        if not got:
+            return False
+        problem, demo, _ = next(iter(got.values()))
+        title = {"reverse": "driven back (return trip)", "rot30": "the test building rotated by 30 degrees"}.get(
+            variant, variant
+        )
+        panels.append(
+            {"title": f"{pair}: {title}", "problem": problem, "demo": demo, "drives": {m: v[2] for m, v in got.items()}}
+        )
+    drives_figure(path, panels)
+    return True
+
+
+def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list[dict]:
+    """How the shipped transfer hyperparameters were chosen, re-run: every setting of the grids in
+    ``sim/transfer.py`` on the validation cases only (full bench only: about 25 minutes)."""
+    if quick:
+        return []
+    from hfnav.sim.transfer import select_hyperparameters
+
+    return [select_hyperparameters(kind, say=say) for kind in ("features", "cells")]

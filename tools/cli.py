@@ -11,6 +11,7 @@ import argparse
 import os
 import signal
 import sys
+import warnings
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
@@ -89,21 +90,19 @@ def _input_errors() -> tuple[type[BaseException], ...]:
     from hfnav.sim.demo_csv import DemoCsvError
     from hfnav.sim.planning import TaskError
     from hfnav.sim.scenario import ScenarioError
+    from hfnav.sim.sweep import SweepError
     from hfnav.sim.tables import TableError
     from hfnav.sim.teleop import ScriptError
     from hfnav.tools.common import InputError
 
     return (
         InputError, ScenarioError, TaskError, DemoCsvError, DemoError, MapFormatError,
-        ProfileError, LearningError, UnreachableError, FileExistsError, ScriptError, TableError,
+        ProfileError, LearningError, UnreachableError, FileExistsError, ScriptError, TableError, SweepError,
     )  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    for signum in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, _on_signal)
+def _run(args) -> int:
+    """The command, with input errors as one line and exit code 2."""
     errors = _input_errors()
     try:
         return import_module(f"hfnav.tools.{args.command}").main(args)
@@ -113,6 +112,21 @@ def main(argv: list[str] | None = None) -> int:
     except PermissionError as exc:
         print(f"hfnav {args.command}: error: {exc.filename}: permission denied", file=sys.stderr)
         return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    previous = {signum: signal.signal(signum, _on_signal) for signum in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        with warnings.catch_warnings(record=True) as held:
+            # Held back so that an input error stays exactly one line; shown after a finished run.
+            warnings.simplefilter("always")
+            code = _run(args)
+        if code != 2:
+            for message, category in dict.fromkeys((str(w.message), w.category.__name__) for w in held):
+                print(f"hfnav {args.command}: warning: {category}: {message}", file=sys.stderr)
+        return code
     except Interrupted as exc:
         print(f"hfnav {args.command}: interrupted ({exc}); nothing was written", file=sys.stderr)
         return 128 + exc.signum
@@ -122,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 if __name__ == "__main__":

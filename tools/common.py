@@ -12,13 +12,18 @@ from pathlib import Path
 __all__ = [
     "InputError",
     "Progress",
+    "available_memory_bytes",
+    "check_memory",
     "check_writable_dir",
+    "memory_limit_cells",
     "finite_float",
     "non_negative_float",
     "number_type",
     "positive_float",
     "positive_int",
     "seed",
+    "solve_memory_bytes",
+    "tcp_answers",
 ]
 
 
@@ -110,3 +115,62 @@ non_negative_float = number_type(float, lambda v: v >= 0, "must be >= 0", "non_n
 positive_int = number_type(int, lambda v: v >= 1, "must be >= 1", "positive_int")
 # A seed for numpy.random.default_rng.
 seed = number_type(int, lambda v: 0 <= v < 2**63, "must be between 0 and 2**63 - 1", "seed")
+
+
+# -- resources ----------------------------------------------------------------------------------
+
+
+def solve_memory_bytes(unknowns: int) -> float:
+    """Peak memory of one field solve (and its learning) on ``unknowns`` cells, bytes.
+
+    The LU of a five-point stencil fills in about ``n log n``; calibrated on this machine's
+    solves (willow_garage, 1.14 M unknowns: 0.96 GB peak, the interpreter's 0.12 GB included;
+    small_mine 0.29 M: 0.35 GB), with some room above.
+    """
+    n = max(int(unknowns), 1)
+    return 150e6 + 40.0 * n * math.log2(n + 2)
+
+
+def available_memory_bytes() -> float:
+    """Memory available to a new allocation now (MemAvailable, or free pages where it is missing)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+
+
+def check_memory(unknowns: int, source, limit_gb: float | None = None) -> None:
+    """Refuse, before any work, a problem whose solve would need more memory than is available
+    (or than ``limit_gb``), naming both."""
+    need = solve_memory_bytes(unknowns)
+    have = limit_gb * 1e9 if limit_gb is not None else 0.9 * available_memory_bytes()
+    if need > have:
+        where = "--max-memory-gb" if limit_gb is not None else "available"
+        raise InputError(
+            f"{source}: {unknowns:,} free cells need about {need / 1e9:.1f} GB to solve, more than the "
+            f"{have / 1e9:.1f} GB {where}; use a coarser resolution or a smaller map, or pass --max-memory-gb"
+        )
+
+
+def memory_limit_cells(limit_gb: float | None = None) -> int:
+    """The most cells a grid may have for its solve to fit the memory available (or ``limit_gb``)."""
+    have = limit_gb * 1e9 if limit_gb is not None else 0.9 * available_memory_bytes()
+    lo, hi = 1, 1 << 40
+    while lo < hi:  # solve_memory_bytes grows monotonically
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if solve_memory_bytes(mid) <= have else (lo, mid - 1)
+    return lo
+
+
+def tcp_answers(host: str, port: int, timeout_s: float = 2.0) -> str | None:
+    """None if something accepts a TCP connection at ``host:port`` within ``timeout_s``, else why not."""
+    import socket
+
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+    return None

@@ -11,7 +11,15 @@ from hfnav.planner.field import SorSettings, solve_field
 from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
 from hfnav.planner.policy import validity
 from hfnav.planner.profile import load_profile
-from hfnav.tools.common import InputError, finite_float, non_negative_float, number_type, positive_float, positive_int
+from hfnav.tools.common import (
+    InputError,
+    check_memory,
+    finite_float,
+    non_negative_float,
+    number_type,
+    positive_float,
+    positive_int,
+)
 from hfnav.tools.output import OutputSet
 
 _relaxation = number_type(float, lambda v: 0 < v < 2, "must be in (0, 2)", "relaxation")
@@ -39,6 +47,12 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--png", type=Path, metavar="FIELD.png", help="draw the field, its descent and the goals")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--max-memory-gb",
+        type=positive_float,
+        metavar="G",
+        help="memory the solve may use (default: what is available)",
+    )
 
 
 def load_map(path: Path) -> tuple[OccupancyGrid, np.ndarray | None]:
@@ -67,6 +81,7 @@ def main(args) -> int:
             goal[tuple(ij)] = True
         if not goal.any():
             raise InputError(f"{path}: no goal: the map has no goal pixels (255); give --goal-xy-m X Y")
+        check_memory(int((~grid.occupied).sum()), path, args.max_memory_gb)
         cspace = grid.inflate(args.inflate_m)
         if (goal & cspace.occupied).any():
             raise InputError(f"{path}: the goal lies inside an obstacle (after inflation by {args.inflate_m} m)")

@@ -8,7 +8,7 @@ import numpy as np
 
 from hfnav.planner.policy import descent_directions
 
-__all__ = ["fields_figure", "learning_figure"]
+__all__ = ["drives_figure", "fields_figure", "learning_figure"]
 
 
 def _plt():
@@ -105,6 +105,47 @@ def learning_figure(path, curves: dict, *, title: str = "") -> Path:
     ax2.set_ylabel("angle error [rad]")
     ax2.grid(True, alpha=0.3)
     ax2.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    out = _save(fig, Path(path))
+    plt.close(fig)
+    return out
+
+
+def drives_figure(path, panels: list[dict], *, title: str = "") -> Path:
+    """Driven paths of several methods beside a held-out demonstration, one panel per case.
+
+    Each panel dict has ``title``, ``problem`` (its C-space and grid are drawn), ``demo`` (n, 2)
+    and ``drives``: a dict of method label -> driven path (m, 2), in world metres.
+    """
+    plt = _plt()
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(6.2 * n, 5.2), squeeze=False, layout="constrained")
+    colours = {
+        "generic": "#3c78d8",
+        "transfer_axis": "#e69138",
+        "transfer": "#cc0000",
+        "cells": "#8e44ad",
+        "cells_axis": "#7f8c8d",
+    }
+    for ax, panel in zip(axes[0], panels, strict=True):
+        problem = panel["problem"]
+        grid, cspace = problem.grid, problem.cspace
+        x0, y0 = grid.origin_xy_m
+        extent = (x0, x0 + grid.size_xy_m[0], y0, y0 + grid.size_xy_m[1])
+        shade = np.where(grid.occupied, 2.0, np.where(cspace.occupied, 1.0, 0.0))
+        ax.imshow(shade, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=2.4, interpolation="nearest")
+        demo = panel["demo"]
+        ax.plot(demo[:, 0], demo[:, 1], color="#2ca02c", lw=3.0, ls="--", label="held-out demonstration")
+        for label, xy in panel["drives"].items():
+            ax.plot(xy[:, 0], xy[:, 1], color=colours.get(label, "k"), lw=1.8, label=label)
+        ax.plot(*problem.goal_xy_m.T, "k*", ms=12)
+        ax.plot(*demo[0], "ko", ms=6)
+        ax.set_title(panel["title"])
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal")
+        ax.legend(loc="best", fontsize=8, framealpha=0.85)
     if title:
         fig.suptitle(title)
     out = _save(fig, Path(path))

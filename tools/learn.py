@@ -12,7 +12,7 @@ from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
 from hfnav.sim.learning import Demonstration, Learned, check_reaches_goal, learn_profile, load_demos
 from hfnav.sim.planning import PlanningProblem, build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.tools.common import InputError, Progress, positive_float, positive_int, seed
+from hfnav.tools.common import InputError, Progress, memory_limit_cells, positive_float, positive_int, seed
 from hfnav.tools.output import OutputSet
 
 MODEL_HELP = (
@@ -32,6 +32,9 @@ def add_learning_options(p) -> None:
     p.add_argument("--supervision", choices=("tube", "nodes"), help="tube, or the paper's path nodes only")
     p.add_argument("--max-evaluations", type=positive_int, metavar="N", help="objective-evaluation budget")
     p.add_argument("--max-seconds", type=positive_float, metavar="S", help="wall-time budget of learning, seconds")
+    p.add_argument(
+        "--max-memory-gb", type=positive_float, metavar="G", help="memory a solve may use (default: what is available)"
+    )
     p.add_argument(
         "--accept-incomplete",
         action="store_true",
@@ -108,6 +111,8 @@ def summary(learned: Learned) -> dict:
 
 
 def main(args) -> int:
+    if args.method and args.model != "cells-axis":
+        raise InputError(f"--method {args.method} applies to --model cells-axis only")
     scenarios = [load_scenario(p) for p in args.scenarios]
     inputs = [p for sc in scenarios for p in (sc.path, *(d.file for d in sc.demos))]
     with OutputSet(force=args.force, inputs=inputs) as outputs:
@@ -115,7 +120,7 @@ def main(args) -> int:
         rrd = outputs.add(args.rrd) if args.rrd else None
         items = []
         for sc in scenarios:
-            problem = build_problem(sc)
+            problem = build_problem(sc, max_cells=memory_limit_cells(args.max_memory_gb))
             items.append((problem, training_demos(problem, args)))
         learned = learn_with_progress(items, args)
         save_profile(out, learned.profile)

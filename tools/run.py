@@ -20,7 +20,7 @@ from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.world import World
-from hfnav.tools.common import InputError, Progress, check_writable_dir, non_negative_float, seed
+from hfnav.tools.common import InputError, Progress, check_writable_dir, memory_limit_cells, non_negative_float, seed
 from hfnav.tools.learn import add_learning_options, learn_with_progress, summary, training_demos
 from hfnav.tools.output import OutputSet, write_json
 
@@ -66,7 +66,7 @@ def main(args) -> int:
             paths["learning"] = out_dir / f"{name}_learning.png"
         tmp = {key: outputs.add(path) for key, path in paths.items()}
         with World(scenario) as world:
-            problem = build_problem(scenario, world=world)
+            problem = build_problem(scenario, world=world, max_cells=memory_limit_cells(args.max_memory_gb))
             boxes = world.boxes
         rng = np.random.default_rng(args.seed)
         generic = solve_field(problem.cspace.occupied, problem.goal)

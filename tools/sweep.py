@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from hfnav.sim.scenario import load_scenario
-from hfnav.tools.common import InputError, Progress, positive_int, seed
+from hfnav.tools.common import InputError, Progress, positive_int, seed, tcp_answers
 from hfnav.tools.output import OutputSet, write_json
 
 
@@ -41,6 +41,13 @@ def main(args) -> int:
             import ray  # noqa: F401
         except ImportError:
             raise InputError("--ray needs Ray: pip install 'hfnav[ray]'") from None
+        if args.ray != "local":
+            host, sep, port = args.ray.removeprefix("ray://").rpartition(":")
+            if not sep or not host or not port.isdigit():
+                raise InputError(f"--ray: '{args.ray}' is not an address (HOST:PORT, ray://HOST:PORT or local)")
+            reason = tcp_answers(host.strip("[]"), int(port))
+            if reason is not None:
+                raise InputError(f"--ray: nothing answers at {args.ray} ({reason})")
     with OutputSet(force=args.force, inputs=args.scenarios) as outputs:
         out = outputs.add(args.out)
         fields = ("generic", "learned") if args.field == "both" else (args.field,)

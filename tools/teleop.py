@@ -8,7 +8,6 @@ The recording is written tick by tick under a temporary name and moved into plac
 from __future__ import annotations
 
 import os
-import socket
 import sys
 import urllib.parse
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 from hfnav.sim.demo_csv import DemoWriter
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.tools.common import InputError, positive_float, seed
+from hfnav.tools.common import InputError, positive_float, seed, tcp_answers
 from hfnav.tools.output import OutputSet
 
 LIVE_DEFAULT = "rerun+http://127.0.0.1:9876/proxy"
@@ -49,10 +48,8 @@ def live_address(url: str | None) -> str | None:
         host = port = None
     if parsed.scheme not in ("http", "https") or not host or not port:
         raise InputError(f"--live: '{url}' is not a Rerun viewer address (expected rerun+http://HOST:PORT/proxy)")
-    try:
-        socket.create_connection((host, port), timeout=2.0).close()
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
+    reason = tcp_answers(host, port)
+    if reason is not None:
         print(
             f"hfnav teleop: warning: no Rerun viewer answers at {url} ({reason}); recording to disk only",
             file=sys.stderr,

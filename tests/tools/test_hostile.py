@@ -1,0 +1,650 @@
+"""Hostile input through the real command line: every case is refused with exit 2, exactly one line on
+stderr naming the problem, no traceback, nothing written (and no temporary file left), or handled.
+
+The cases run the command's own ``main()`` in this process (fast); signals, concurrency and worker
+lifetimes, which need real processes, are at the end.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from hfnav.tools.cli import main
+from tests.conftest import ROOT, SCENARIOS
+
+GRID = """name = "tiny"
+[grid]
+resolution_m = 1.0
+cells = \"\"\"
+##########
+#........#
+#...##...#
+#...##.G.#
+#........#
+##########
+\"\"\"
+[task]
+start_xy_m = [2.5, 2.5]
+"""
+SCENE = """name = "room"
+[[scene.walls]]
+from_xy_m = [0.0, 0.0]
+to_xy_m = [4.0, 0.0]
+[[scene.walls]]
+from_xy_m = [4.0, 0.0]
+to_xy_m = [4.0, 3.0]
+[task]
+start_xy_m = [1.0, 1.5]
+goal_xy_m = [3.0, 1.5]
+"""
+DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
+
+
+def _png_header_only(path: Path, width: int, height: int) -> None:
+    """A PNG whose header claims ``width`` x ``height`` pixels, with almost no pixel data."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+    )
+
+
+def _ros_map(tmp: Path, yaml_text: str | None = None, name: str = "m") -> Path:
+    Image.fromarray(np.full((20, 30), 254, np.uint8), mode="L").save(tmp / f"{name}.pgm")
+    yaml = tmp / f"{name}.yaml"
+    yaml.write_text(yaml_text or f"image: {name}.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\n")
+    return yaml
+
+
+def _profile_npz(tmp: Path, name: str, **arrays) -> Path:
+    header = {
+        "format": np.array("hfnav-profile"), "version": np.array(2), "kind": np.array("cells-axis"),
+        "grid_shape": np.array([6, 10]), "grid_resolution_m": np.array(1.0), "grid_origin_xy_m": np.array([0.0, 0.0]),
+        "grid_occupancy_sha256": np.array(""), "provenance": np.array("{}"), "data_params": np.zeros((3, 6, 10)),
+    }  # fmt: skip
+    buf = io.BytesIO()
+    np.savez(buf, **{**header, **arrays})
+    path = tmp / name
+    path.write_bytes(buf.getvalue())
+    return path
+
+
+def _setup(tmp: Path) -> dict:
+    """The files the cases refer to; returns named paths."""
+    (tmp / "tiny.toml").write_text(GRID)
+    (tmp / "room.toml").write_text(SCENE)
+    (tmp / "demo.csv").write_text(DEMO)
+    (tmp / "s.script").write_text("0.0 set 0.2 0.0\n0.5 quit\n")
+    (tmp / "out").mkdir()
+    os.mkfifo(tmp / "fifo")
+    os.symlink(tmp / "loop_b", tmp / "loop_a.toml")
+    os.symlink(tmp / "loop_a.toml", tmp / "loop_b")
+    (tmp / "binary.yaml").write_bytes(bytes(range(256)) * 4)
+    _ros_map(tmp)
+    _png_header_only(tmp / "huge.png", 20000, 20000)
+    big = np.full((2000, 2000), 150, np.uint8)
+    big[1000, 1000] = 255
+    Image.fromarray(big).save(tmp / "big.png")
+    return {k: str(tmp / v) for k, v in {"tiny": "tiny.toml", "room": "room.toml", "out": "out"}.items()}
+
+
+def scenario(tmp: Path, text: str, name: str = "s.toml") -> str:
+    (tmp / name).write_text(text)
+    return str(tmp / name)
+
+
+def tiny(**replace) -> str:
+    text = GRID
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    return text
+
+
+# Each case: (id, a function of the temporary folder returning argv, words the one line must hold).
+CASES = [
+    # -- output names and overwrites --------------------------------------------------------
+    ("name with ..", lambda t: ["run", scenario(t, tiny(tiny="../../escape")), "--out", t / "out"], ["'name'"]),
+    (
+        "absolute name",
+        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"/tmp/abs"')), "--out", t / "out"],
+        ["'name'"],
+    ),
+    (
+        "name with NUL",
+        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"a\\u0000b"')), "--out", t / "out"],
+        ["'name'"],
+    ),
+    (
+        "300-character name",
+        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"' + "n" * 300 + '"')), "--out", t / "out"],
+        ["'name'"],
+    ),
+    ("name '.'", lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"."')), "--out", t / "out"], ["'name'"]),
+    (
+        "teleop .rrd as the csv",
+        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.rrd", "--input", f"script:{t / 's.script'}"],
+        ["two different outputs"],
+    ),
+    (
+        "learn --out equals --rrd",
+        lambda t: ["learn", t / "tiny.toml", "--out", t / "out" / "p.npz", "--rrd", t / "out" / "p.npz"],
+        ["two different outputs"],
+    ),
+    ("output over an input", lambda t: ["learn", t / "tiny.toml", "--out", t / "tiny.toml"], ["input"]),
+    ("output is a directory", lambda t: ["learn", t / "tiny.toml", "--out", t / "out"], ["not a regular file"]),
+    ("output is a device", lambda t: ["learn", t / "tiny.toml", "--out", "/dev/null"], ["not a regular file"]),
+    ("output is a FIFO", lambda t: ["learn", t / "tiny.toml", "--out", t / "fifo"], ["not a regular file"]),
+    ("output folder missing", lambda t: ["learn", t / "tiny.toml", "--out", t / "nope" / "p.npz"], ["does not exist"]),
+    ("run --out is a file", lambda t: ["run", t / "tiny.toml", "--out", t / "tiny.toml"], ["not a directory"]),
+    # -- special and oversized input files ------------------------------------------------------
+    ("scenario is a FIFO", lambda t: ["learn", t / "fifo", "--out", t / "out" / "p.npz"], ["FIFO"]),
+    ("scenario is a directory", lambda t: ["learn", t / "out", "--out", t / "out" / "p.npz"], ["directory"]),
+    ("scenario is a symlink loop", lambda t: ["learn", t / "loop_a.toml", "--out", t / "out" / "p.npz"], ["loop"]),
+    (
+        "scenario is a device",
+        lambda t: ["learn", "/dev/zero", "--out", t / "out" / "p.npz"],
+        ["FIFO, socket or device"],
+    ),
+    ("scenario is binary", lambda t: ["learn", t / "binary.yaml", "--out", t / "out" / "p.npz"], ["not a text file"]),
+    (
+        "demo is a FIFO",
+        lambda t: ["learn", scenario(t, GRID + '[[demos]]\nfile = "fifo"\n'), "--out", t / "out" / "p.npz"],
+        ["FIFO"],
+    ),
+    ("map YAML is binary", lambda t: ["field", t / "binary.yaml", "--goal-xy-m", "1", "1"], ["not a text file"]),
+    ("PNG header of 400 Mpx", lambda t: ["field", t / "huge.png"], ["huge.png", "more pixels than"]),
+    (
+        "map too large for memory",
+        lambda t: ["field", t / "big.png", "--max-memory-gb", "0.5"],
+        ["GB", "--max-memory-gb"],
+    ),
+    (
+        "scene too large for memory",
+        lambda t: [
+            "run",
+            scenario(t, SCENE + "[grid]\nresolution_m = 0.01\nbounds_xy_m = [[0, 0], [500, 500]]\n"),
+            "--out",
+            t / "out",
+        ],
+        ["cells", "more than"],
+    ),
+    # -- scenario values --------------------------------------------------------------------
+    (
+        "infinite bounds",
+        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [inf, 5]]\n"), "--out", t / "out"],
+        ["bounds_xy_m"],
+    ),
+    (
+        "string in bounds",
+        lambda t: ["run", scenario(t, SCENE + '[grid]\nbounds_xy_m = [[0, 0], ["5", 5]]\n'), "--out", t / "out"],
+        ["bounds_xy_m"],
+    ),
+    (
+        "bool in bounds",
+        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [true, 5]]\n"), "--out", t / "out"],
+        ["bounds_xy_m"],
+    ),
+    (
+        "three bounds corners",
+        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [4, 4], [5, 5]]\n"), "--out", t / "out"],
+        ["bounds_xy_m"],
+    ),
+    (
+        "string in cells_rc",
+        lambda t: [
+            "learn",
+            scenario(t, GRID + '[[demos]]\ncells_rc = [[2, 2], ["3", 3]]\n'),
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["cells_rc"],
+    ),
+    (
+        "bool in cells_rc",
+        lambda t: [
+            "learn",
+            scenario(t, GRID + "[[demos]]\ncells_rc = [[2, 2], [true, 3]]\n"),
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["cells_rc"],
+    ),
+    (
+        "negative resolution",
+        lambda t: [
+            "learn",
+            scenario(t, tiny(**{"resolution_m = 1.0": "resolution_m = -1.0"})),
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["resolution_m", "> 0"],
+    ),
+    (
+        "bool resolution",
+        lambda t: [
+            "learn",
+            scenario(t, tiny(**{"resolution_m = 1.0": "resolution_m = true"})),
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["resolution_m", "number"],
+    ),
+    (
+        "float max_evaluations",
+        lambda t: [
+            "learn",
+            scenario(t, GRID + "[learn.optimizer]\nmax_evaluations = 2.5\n"),
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["whole number"],
+    ),
+    (
+        "unknown key",
+        lambda t: ["learn", scenario(t, GRID + "[task.extra]\nx = 1\n"), "--out", t / "out" / "p.npz"],
+        ["unknown key"],
+    ),
+    (
+        "urdf is '.'",
+        lambda t: ["run", scenario(t, SCENE + '[[scene.models]]\nurdf = "."\n'), "--out", t / "out"],
+        ["urdf"],
+    ),
+    (
+        "urdf missing",
+        lambda t: ["run", scenario(t, SCENE + '[[scene.models]]\nurdf = "no/such.urdf"\n'), "--out", t / "out"],
+        ["urdf"],
+    ),
+    (
+        "floor above every obstacle",
+        lambda t: ["run", scenario(t, SCENE + "[grid]\nfloor_threshold_m = 100.0\n"), "--out", t / "out"],
+        ["floor_threshold_m"],
+    ),
+    (
+        "missing map",
+        lambda t: [
+            "run",
+            scenario(t, SCENE.replace("[[scene.walls]]", '[scene]\nmap = "gone.yaml"\n[[scene.walls]]', 1)),
+            "--out",
+            t / "out",
+        ],
+        ["gone.yaml"],
+    ),
+    (
+        "scene from a loop",
+        lambda t: ["run", scenario(t, 'name = "a"\n[scene]\nfrom = "a.toml"\n', "a.toml"), "--out", t / "out"],
+        ["loop"],
+    ),
+    ("TOML syntax", lambda t: ["run", scenario(t, 'name = "x"\n[task\n'), "--out", t / "out"], ["TOML syntax"]),
+    (
+        "start inside a wall",
+        lambda t: [
+            "run",
+            scenario(t, tiny(**{"start_xy_m = [2.5, 2.5]": "start_xy_m = [4.5, 2.5]"})),
+            "--out",
+            t / "out",
+        ],
+        ["inside an obstacle"],
+    ),
+    (
+        "demo never reaches the goal",
+        lambda t: ["learn", scenario(t, GRID + '[[demos]]\nfile = "short.csv"\n'), "--out", t / "out" / "p.npz"],
+        ["ends", "--accept-incomplete"],
+    ),
+    # -- map files --------------------------------------------------------------------------
+    (
+        "YAML negate 0.5",
+        lambda t: [
+            "field",
+            _ros_map(t, "image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0.5\n", "n"),
+            "--goal-xy-m",
+            "1",
+            "1",
+        ],
+        ["negate"],
+    ),
+    (
+        "YAML quoted resolution",
+        lambda t: [
+            "field",
+            _ros_map(t, 'image: m.pgm\nresolution: "0.1"\norigin: [0, 0, 0]\n', "q"),
+            "--goal-xy-m",
+            "1",
+            "1",
+        ],
+        ["resolution"],
+    ),
+    (
+        "YAML image missing",
+        lambda t: [
+            "field",
+            _ros_map(t, "image: gone.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n", "g"),
+            "--goal-xy-m",
+            "1",
+            "1",
+        ],
+        ["gone.pgm"],
+    ),
+    ("YAML not a mapping", lambda t: ["field", _ros_map(t, "- a\n- b\n", "l"), "--goal-xy-m", "1", "1"], ["mapping"]),
+    (
+        "YAML rotated origin",
+        lambda t: [
+            "field",
+            _ros_map(t, "image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "r"),
+            "--goal-xy-m",
+            "1",
+            "1",
+        ],
+        ["rotated"],
+    ),
+    ("field goal off the map", lambda t: ["field", t / "m.yaml", "--goal-xy-m", "1e308", "1e308"], ["off the map"]),
+    ("field no goal", lambda t: ["field", t / "m.yaml"], ["no goal"]),
+    ("field not a map", lambda t: ["field", t / "tiny.toml"], ["expected a ROS map"]),
+    # -- profiles ---------------------------------------------------------------------------
+    (
+        "empty npz",
+        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _npz_empty(t)],
+        ["not an hfnav profile"],
+    ),
+    (
+        "0-d grid shape",
+        lambda t: [
+            "run",
+            t / "tiny.toml",
+            "--out",
+            t / "out",
+            "--profile",
+            _profile_npz(t, "s.npz", grid_shape=np.array(5)),
+        ],
+        ["grid_shape"],
+    ),
+    (
+        "params of 1e300",
+        lambda t: [
+            "run",
+            t / "tiny.toml",
+            "--out",
+            t / "out",
+            "--profile",
+            _profile_npz(t, "h.npz", data_params=np.full((3, 6, 10), 1e300)),
+        ],
+        ["1e6"],
+    ),
+    (
+        "huge params header",
+        lambda t: [
+            "run",
+            t / "tiny.toml",
+            "--out",
+            t / "out",
+            "--profile",
+            _profile_npz(t, "g.npz", grid_shape=np.array([9000, 9000])),
+        ],
+        ["shape"],
+    ),
+    (
+        "features with NaN width",
+        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _features_nan(t)],
+        ["NaN"],
+    ),
+    (
+        "profile of another map",
+        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _other_map_profile(t)],
+        ["another occupancy"],
+    ),
+    ("profile is a FIFO", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", t / "fifo"], ["FIFO"]),
+    # -- command-line numbers and choices ----------------------------------------------------
+    (
+        "SOR relaxation 5",
+        lambda t: ["field", t / "m.yaml", "--goal-xy-m", "1", "1", "--solver", "sor", "--sor-relaxation", "5"],
+        ["(0, 2)"],
+    ),
+    ("inflate nan", lambda t: ["field", t / "m.yaml", "--goal-xy-m", "1", "1", "--inflate-m", "nan"], ["finite"]),
+    ("goal nan", lambda t: ["field", t / "m.yaml", "--goal-xy-m", "nan", "nan"], ["finite"]),
+    (
+        "max evaluations -3",
+        lambda t: ["learn", t / "tiny.toml", "--out", t / "out" / "p.npz", "--max-evaluations", "-3"],
+        [">= 1"],
+    ),
+    ("start jitter inf", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--start-jitter-m", "inf"], ["finite"]),
+    (
+        "max duration nan",
+        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--max-duration-s", "nan"],
+        ["finite"],
+    ),
+    (
+        "max duration -5",
+        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--max-duration-s", "-5"],
+        ["> 0"],
+    ),
+    ("seed -1", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--seed", "-1"], ["seed"]),
+    ("seed 2**64", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--seed", str(2**64)], ["seed"]),
+    (
+        "workers 1000",
+        lambda t: ["sweep", t / "room.toml", "--workers", "1000", "--out", t / "out" / "s.json"],
+        ["cores"],
+    ),
+    (
+        "unknown input",
+        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--input", "joystick9"],
+        ["--input"],
+    ),
+    (
+        "gui without a display",
+        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--input", "gui"],
+        ["display"],
+    ),
+    ("terminal without a terminal", lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv"], ["terminal"]),
+    (
+        "bad --live address",
+        lambda t: [
+            "teleop",
+            t / "tiny.toml",
+            "--out",
+            t / "out" / "d.csv",
+            "--input",
+            "script:x",
+            "--live",
+            "nonsense",
+        ],
+        ["--live"],
+    ),
+    (
+        "bad --ray address",
+        lambda t: ["sweep", t / "room.toml", "--ray", "no-port", "--out", t / "out" / "s.json"],
+        ["--ray"],
+    ),
+    (
+        "--ray nobody home",
+        lambda t: ["sweep", t / "room.toml", "--ray", "127.0.0.1:9", "--out", t / "out" / "s.json"],
+        ["nothing answers"],
+    ),
+    (
+        "transform a grid scenario",
+        lambda t: ["transform", t / "tiny.toml", "--rotate-deg", "30", "--out", t / "out" / "r.toml"],
+        ["grid-only"],
+    ),
+    (
+        "transform bad name",
+        lambda t: ["transform", t / "room.toml", "--rotate-deg", "30", "--out", t / "out" / "r.toml", "--name", "../x"],
+        ["--name"],
+    ),
+    (
+        "transform angle nan",
+        lambda t: ["transform", t / "room.toml", "--rotate-deg", "nan", "--out", t / "out" / "r.toml"],
+        ["finite"],
+    ),
+    (
+        "learn two maps into cells",
+        lambda t: ["learn", t / "tiny.toml", t / "room.toml", "--out", t / "out" / "p.npz"],
+        ["no [[demos]]"],
+    ),
+    (
+        "method paper for features",
+        lambda t: ["learn", t / "tiny.toml", "--model", "features", "--method", "paper", "--out", t / "out" / "p.npz"],
+        ["cells-axis only"],
+    ),
+    ("scenarios of a missing folder", lambda t: ["scenarios", t / "nope"], ["not a folder"]),
+]
+
+
+def _npz_empty(t: Path) -> Path:
+    buf = io.BytesIO()
+    np.savez(buf)
+    (t / "empty.npz").write_bytes(buf.getvalue())
+    return t / "empty.npz"
+
+
+def _features_nan(t: Path) -> Path:
+    from hfnav.planner.travel import TravelModel, TravelSpec
+
+    spec = TravelSpec()
+    arrays = TravelModel(np.zeros(spec.n_even), np.zeros(spec.n_odd), np.zeros(spec.n_even), spec).to_arrays()
+    arrays["width_m"] = np.array(np.nan)
+    return _profile_npz(t, "f.npz", kind=np.array("features"), **{f"data_{k}": v for k, v in arrays.items()})
+
+
+def _other_map_profile(t: Path) -> Path:
+    from hfnav.planner.grid import OccupancyGrid
+    from hfnav.planner.profile import GridFingerprint, Profile, save_profile
+
+    occ = np.zeros((6, 10), bool)  # the tiny grid's shape, cell size and origin: another occupancy
+    save_profile(
+        t / "o.npz",
+        Profile("cells-axis", GridFingerprint.of(OccupancyGrid(occ, 1.0)), {"params": np.zeros((3, 6, 10))}),
+    )
+    return t / "o.npz"
+
+
+@pytest.mark.parametrize(("name", "argv", "needles"), CASES, ids=[c[0] for c in CASES])
+def test_hostile_input_is_refused_in_one_line(tmp_path, capfd, monkeypatch, name, argv, needles):
+    _setup(tmp_path)
+    (tmp_path / "short.csv").write_text("# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,3.5,1.5,0\n")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    args = [str(a) for a in argv(tmp_path)]
+    before = sorted(p.name for p in (tmp_path / "out").iterdir())
+    try:
+        code = main(args)
+    except SystemExit as exc:  # a usage error: argparse exits after its one line
+        code = exc.code
+    out, err = capfd.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2, (out, err)
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for n in needles:
+        assert n in lines[0], lines[0]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == before  # nothing written, no temporary file
+    assert not list(tmp_path.glob(".*.tmp")) and not list(tmp_path.glob("../escape*"))
+
+
+def test_the_matrix_covers_sixty_cases():
+    assert len(CASES) >= 60
+
+
+# -- wrong results that used to be accepted ------------------------------------------------------
+
+
+def test_a_16_bit_png_reads_as_the_same_map(tmp_path):
+    from hfnav.planner.grid import load_epic_png
+
+    img = np.full((20, 30), 150, np.uint8)
+    img[5:8, :] = 0
+    img[15, 20] = 255
+    Image.fromarray(img).save(tmp_path / "m8.png")
+    Image.fromarray(img.astype(np.uint16) * 257).save(tmp_path / "m16.png")
+    with Image.open(tmp_path / "m16.png") as im:
+        assert im.mode.startswith("I")
+    g8, goal8 = load_epic_png(tmp_path / "m8.png")
+    g16, goal16 = load_epic_png(tmp_path / "m16.png")
+    np.testing.assert_array_equal(g8.occupied, g16.occupied)
+    np.testing.assert_array_equal(goal8, goal16)
+    assert goal16.sum() == 1
+
+
+# -- processes -------------------------------------------------------------------------------------
+
+
+def _hfnav(*args, **kw):
+    return subprocess.Popen(
+        [sys.executable, "-m", "hfnav.tools.cli", *map(str, args)], cwd=ROOT, stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+def test_two_runs_into_one_folder_both_complete(tmp_path):
+    runs = [
+        _hfnav("run", SCENARIOS / "paper_five_goals.toml", "--out", tmp_path, "--no-learn", "--force") for _ in range(2)
+    ]
+    for p in runs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    report = json.loads((tmp_path / "paper_five_goals.json").read_text())
+    assert report["episodes"][0]["reached_goal"]
+    assert not list(tmp_path.glob(".*"))  # no temporary file of either run is left
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_an_interrupted_run_leaves_no_output_at_all(tmp_path, signum):
+    p = _hfnav("run", SCENARIOS / "office.toml", "--out", tmp_path)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".*.tmp")):
+        time.sleep(0.05)  # the output set exists: the run is under way
+    time.sleep(1.0)
+    p.send_signal(signum)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + signum, err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1 and "interrupted" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                stat = (proc / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(proc.name))
+    return out
+
+
+@pytest.mark.slow
+def test_sweep_workers_end_with_the_sweep(tmp_path):
+    p = _hfnav("sweep", SCENARIOS / "gallery.toml", "--starts", "6", "--workers", "2", "--out", tmp_path / "s.json")
+    deadline, workers = time.time() + 60, set()
+    while time.time() < deadline and len(workers) < 2:
+        workers = _children(p.pid)
+        time.sleep(0.1)
+    assert len(workers) >= 2  # the pool is running
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    time.sleep(1.0)
+    alive = {
+        w
+        for w in workers
+        if Path(f"/proc/{w}").exists() and "Z" not in (Path(f"/proc/{w}") / "stat").read_text().split()[2]
+    }
+    assert not alive
+    assert not (tmp_path / "s.json").exists()
