@@ -16,6 +16,9 @@ Methods (``METHODS``):
 ``maxent_irl``     MaxEnt IRL on the same direction-aware features, its greedy path tracked by the same chair
 ``cells``          the direction-aware per-cell profile (cases on the training scenario's own map)
 ``cells_axis``     eq. 2 per cell as the paper learns it (cases on the training scenario's own map)
+``transfer_2demos`` the direction-aware model from two drives: the training demonstration and the
+                   preference's validation demonstration (``second``), which shows the other
+                   handedness or direction; scored on test cases only
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from hfnav.planner.travel_fit import TravelFitSettings
 __all__ = ["METHODS", "Case", "Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
 
 PAIRS = Path(__file__).resolve().parent.parent / "scenarios" / "transfer" / "pairs.toml"
-METHODS = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis")
+METHODS = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis", "transfer_2demos")
 _PROFILE_OF = {"transfer": "features", "transfer_axis": "features-axis", "cells": "cells", "cells_axis": "cells-axis"}
 
 
@@ -57,6 +60,7 @@ class Pair:
     train: Path
     cases: tuple[Case, ...]
     train_role: str = "train"  # validation pairs may learn from a validation scene's held-out demo
+    second: Path | None = None  # a second drive (its held-out demonstration), for transfer_2demos
 
 
 def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
@@ -68,7 +72,8 @@ def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
             Case(c["variant"], (path.parent / c["scenario"]).resolve(), c["split"], float(c.get("rotate_deg", 0.0)))
             for c in p["cases"]
         )
-        pairs.append(Pair(p["name"], (path.parent / p["train"]).resolve(), cases, p.get("train_role", "train")))
+        second = (path.parent / p["second"]).resolve() if "second" in p else None
+        pairs.append(Pair(p["name"], (path.parent / p["train"]).resolve(), cases, p.get("train_role", "train"), second))
     return pairs
 
 
@@ -129,6 +134,12 @@ def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
             t0 = time.perf_counter()
             profile = learn_profile([(train, demos)], _PROFILE_OF[method], **kw).profile
             learned[method] = (profile, time.perf_counter() - t0)
+        elif method == "transfer_2demos" and pair.second is not None:
+            second = build_problem(load_scenario(pair.second))
+            t0 = time.perf_counter()
+            items = [(train, demos), (second, load_demos(second, "heldout"))]
+            profile = learn_profile(items, "features", travel=travel, supervision=supervision).profile
+            learned[method] = (profile, time.perf_counter() - t0)
         elif method == "maxent_irl":
             t0 = time.perf_counter()
             scenes = [(train.cspace.occupied, train.goal, train.resolution_m, [d.xy_cell for d in demos])]
@@ -177,9 +188,11 @@ def evaluate_pair(
             for method in methods:
                 if method in ("cells", "cells_axis") and not same_map:
                     continue
+                if method == "transfer_2demos" and (method not in learned or case.split != "test"):
+                    continue
                 thing, learn_s = learned.get(method, (None, None))
                 planner, field = None, generic
-                if method in _PROFILE_OF:
+                if method in _PROFILE_OF or method == "transfer_2demos":
                     params = thing.params_for(b.cspace, b.goal, direction=direction)
                     field = solve_field(b.cspace.occupied, b.goal, params)
                 elif method == "maxent_irl":
@@ -215,15 +228,18 @@ def evaluate_pair(
 
 
 def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), drives: dict | None = None) -> list[dict]:
-    """Every pair, case and method; ``quick`` drops the slow MaxEnt IRL baseline and the rotations.
+    """Every pair, case and method. ``quick`` (a smoke run) keeps the return trips, the new model
+    and the generic field, on the three preferences' pairs.
 
     ``drives`` (optional) receives each pair's driven paths: ``drives[pair][(variant, method)]``.
     """
-    methods = tuple(m for m in METHODS if not (quick and m == "maxent_irl"))
+    methods = ("generic", "transfer", "cells") if quick else METHODS
     rows = []
     for pair in load_pairs():
         if quick:
-            pair = Pair(pair.name, pair.train, tuple(c for c in pair.cases if not c.rotate_deg), pair.train_role)
+            if pair.train_role != "train":
+                continue
+            pair = Pair(pair.name, pair.train, tuple(c for c in pair.cases if c.variant == "reverse"), pair.train_role)
         keep = drives.setdefault(pair.name, {}) if drives is not None else None
         rows += evaluate_pair(pair, methods=methods, splits=splits, say=say, drives=keep)
     return rows

@@ -169,7 +169,7 @@ def transfer_markdown(result: dict) -> list[str]:
     """Tables of the transfer cases (test split only), the validation cases and the safety runs."""
     lines = []
     rows = result.get("transfer") or []
-    methods = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis")
+    methods = ("generic", "transfer", "transfer_2demos", "transfer_axis", "maxent_irl", "cells", "cells_axis")
     for split, title in (
         ("test", "Transfer, test cases"),
         ("validation", "Transfer, validation cases (they chose the hyperparameters)"),

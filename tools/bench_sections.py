@@ -300,7 +300,7 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
     from hfnav.sim.scenario import load_scenario
     from hfnav.sim.transfer import footprint_clearance_m
 
-    names = ("apartment", "office", "lounge", "gallery", "sandbox")
+    names = ("office", "sandbox") if quick else ("apartment", "office", "lounge", "gallery", "sandbox")
     scenes, profiles = {}, {}
     for name in names:
         problem = build_problem(load_scenario(SCENARIOS / f"{name}.toml"))
@@ -310,7 +310,7 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
         profiles[f"{name}/cells"] = (learn_profile([(problem, demos)], "cells").profile, name, demo_clearance)
         if name in ("office", "lounge", "gallery"):
             profiles[f"{name}/features"] = (learn_profile([(problem, demos)], "features").profile, None, demo_clearance)
-    return profile_safety(scenes, profiles, pairs=2 if quick else 20, rng=rng, say=say)
+    return profile_safety(scenes, profiles, pairs=1 if quick else 20, rng=rng, say=say)
 
 
 DRIVES: dict = {}  # the last transfer section's driven paths, for figures
