@@ -18,7 +18,36 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["FeatureSpec", "axis_distances_m", "cell_features"]
+__all__ = ["FeatureSpec", "axis_distances_m", "cell_features", "check_spec", "stored_numbers"]
+
+MAX_CENTRES = 32  # radial bases per distance; the defaults use 6 and 4
+MAX_LOOK_M = 20.0  # the farthest any feature looks
+
+
+def check_spec(centres_m, goal_centres_m, width_m: float, *lengths_m: float) -> None:
+    """Refuse a feature spec no learner writes: non-finite or out-of-range centres, widths and
+    look-ahead lengths (``lengths_m``, each in (0, MAX_LOOK_M]); ``ValueError`` naming the value."""
+    values = (*centres_m, *goal_centres_m, width_m, *lengths_m)
+    if not np.isfinite(values).all():
+        raise ValueError("feature centres, widths and lengths must be finite")
+    if not 0 < len(centres_m) <= MAX_CENTRES or len(goal_centres_m) > MAX_CENTRES:
+        raise ValueError(f"between 1 and {MAX_CENTRES} distance centres and at most {MAX_CENTRES} goal centres")
+    if not 1e-3 <= width_m <= MAX_LOOK_M:
+        raise ValueError(f"width_m must be in [0.001, {MAX_LOOK_M:g}] m, got {width_m:g}")
+    if not all(0.01 <= g <= 1000.0 for g in goal_centres_m) or min(centres_m) < 0 or max(centres_m) > MAX_LOOK_M:
+        raise ValueError(f"goal centres must be in [0.01, 1000] m and distance centres in [0, {MAX_LOOK_M:g}] m")
+    for length in lengths_m:
+        if not 0 < length <= MAX_LOOK_M:
+            raise ValueError(f"look-ahead lengths must be in (0, {MAX_LOOK_M:g}] m, got {length:g}")
+
+
+def stored_numbers(arrays: dict, key: str, *, scalar: bool = False):
+    """A spec value read back from a profile: a float (``scalar``) or a tuple of floats from a
+    1-d array; ``KeyError`` if absent, ``ValueError`` if it is not numbers of that shape."""
+    value = np.asarray(arrays[key])
+    if value.dtype.kind not in "iuf" or value.ndim != (0 if scalar else 1):
+        raise ValueError(f"'{key}' must be {'a number' if scalar else 'a list of numbers'}")
+    return float(value) if scalar else tuple(float(v) for v in value)
 
 
 @dataclass(frozen=True)
@@ -29,6 +58,9 @@ class FeatureSpec:
     width_m: float = 0.25
     max_distance_m: float = 3.0
     goal_centres_m: tuple[float, ...] = (0.5, 1.5, 3.0, 5.0)
+
+    def __post_init__(self) -> None:
+        check_spec(self.centres_m, self.goal_centres_m, self.width_m, self.max_distance_m)
 
     @property
     def n_features(self) -> int:

@@ -8,11 +8,30 @@ that a wrong path costs a clear message instead of a hang or all the memory.
 from __future__ import annotations
 
 import errno
+import math
 import os
 import stat
 from pathlib import Path
 
-__all__ = ["check_input_file", "read_text"]
+__all__ = ["check_input_file", "is_finite_number", "read_text", "shown"]
+
+
+def is_finite_number(value) -> bool:
+    """True for an int or float (not a bool) that is a finite float: NaN, infinities and integers
+    too large for a float (as TOML and YAML may hold) are not."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def shown(path: str | os.PathLike) -> str:
+    """A path as an error message shows it: as is, or quoted with escapes if it holds a line break
+    or another control character (a name read from a file may), so the message stays one line."""
+    text = os.fspath(path)
+    return text if text.isprintable() else repr(text)
 
 
 def check_input_file(path: str | os.PathLike, what: str, error: type[Exception], *, max_bytes: int) -> Path:
@@ -21,19 +40,21 @@ def check_input_file(path: str | os.PathLike, what: str, error: type[Exception],
     try:
         info = os.stat(path)
     except FileNotFoundError:
-        raise error(f"{path}: {what} not found") from None
+        raise error(f"{shown(path)}: {what} not found") from None
     except OSError as exc:
         if exc.errno == errno.ELOOP:
-            raise error(f"{path}: a symbolic link loop, not a {what}") from None
-        raise error(f"{path}: cannot read the {what} ({exc.strerror})") from None
+            raise error(f"{shown(path)}: a symbolic link loop, not a {what}") from None
+        raise error(f"{shown(path)}: cannot read the {what} ({exc.strerror})") from None
     if stat.S_ISDIR(info.st_mode):
-        raise error(f"{path}: is a directory, not a {what}")
+        raise error(f"{shown(path)}: is a directory, not a {what}")
     if not stat.S_ISREG(info.st_mode):
-        raise error(f"{path}: not a regular file (a FIFO, socket or device), not a {what}")
+        raise error(f"{shown(path)}: not a regular file (a FIFO, socket or device), not a {what}")
     if info.st_size > max_bytes:
-        raise error(f"{path}: {info.st_size / 1e6:.1f} MB, larger than any {what} ({max_bytes / 1e6:.0f} MB at most)")
+        raise error(
+            f"{shown(path)}: {info.st_size / 1e6:.1f} MB, larger than any {what} ({max_bytes / 1e6:.0f} MB at most)"
+        )
     if not os.access(path, os.R_OK):
-        raise error(f"{path}: permission denied")
+        raise error(f"{shown(path)}: permission denied")
     return path
 
 
@@ -43,6 +64,6 @@ def read_text(path: str | os.PathLike, what: str, error: type[Exception], *, max
     try:
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
-        raise error(f"{path}: not a text file (not UTF-8), not a {what}") from None
+        raise error(f"{shown(path)}: not a text file (not UTF-8), not a {what}") from None
     except OSError as exc:
-        raise error(f"{path}: cannot read the {what} ({exc.strerror})") from None
+        raise error(f"{shown(path)}: cannot read the {what} ({exc.strerror})") from None

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from hfnav.planner.files import check_input_file, read_text
+from hfnav.planner.files import check_input_file, is_finite_number, read_text, shown
 
 __all__ = [
     "MapFormatError",
@@ -44,11 +44,16 @@ __all__ = [
 ]
 
 
+_FAR_CELL = float(2**62)
+
+
 def xy_cell_to_ij(xy_cell) -> np.ndarray:
     """Continuous cell coordinates (..., 2), ``(x, y)`` with cell centres at integers, to the
     cells (..., 2) ``(row, col)`` that contain them (half-integers round up)."""
     xy = np.asarray(xy_cell, dtype=float)
-    return np.floor(xy[..., ::-1] + 0.5).astype(np.int64)
+    # Far, infinite or NaN points become indices far off any grid instead of an undefined cast.
+    cells = np.nan_to_num(np.floor(xy[..., ::-1] + 0.5), nan=-_FAR_CELL, posinf=_FAR_CELL, neginf=-_FAR_CELL)
+    return np.clip(cells, -_FAR_CELL, _FAR_CELL).astype(np.int64)
 
 
 def in_bounds(ij, shape: tuple[int, int]) -> np.ndarray:
@@ -218,7 +223,7 @@ def _read_grey_image(path: Path, *, max_pixels: int = MAX_MAP_PIXELS) -> np.ndar
     images are scaled so that their full range maps to 0-255 (0 stays 0, the maximum becomes
     255); floating-point images are refused, as is any image over ``max_pixels``.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     check_input_file(path, "map image", MapFormatError, max_bytes=2_000_000_000)
     try:
@@ -239,8 +244,11 @@ def _read_grey_image(path: Path, *, max_pixels: int = MAX_MAP_PIXELS) -> np.ndar
         raise
     except Image.DecompressionBombError:
         raise MapFormatError(f"{path}: more pixels than the {max_pixels:,} a map may have") from None
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise MapFormatError(f"{path}: cannot read the map image ({exc})") from None
+    except Exception as exc:
+        # Pillow's decoders report corrupt data as many types (SyntaxError for a broken PNG
+        # chunk, struct.error, zlib.error, EOFError, ...): all mean this file is not a map image.
+        reason = str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MapFormatError(f"{path}: cannot read the map image ({reason})") from None
 
 
 def load_epic_png(path: str | os.PathLike, *, resolution_m: float = 1.0) -> tuple[OccupancyGrid, np.ndarray]:
@@ -303,7 +311,7 @@ class RosMap:
 
 def _yaml_number(doc: dict, key: str, path: Path, default=None) -> float:
     value = doc.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise MapFormatError(f"{path}: '{key}' must be a finite number, got {value!r}")
     return float(value)
 
@@ -323,7 +331,11 @@ def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise MapFormatError(f"{yaml_path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        raise MapFormatError(f"{shown(yaml_path)}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise MapFormatError(f"{shown(yaml_path)}: not a usable map file ({exc})") from None
+    except RecursionError:
+        raise MapFormatError(f"{shown(yaml_path)}: values nested too deeply to be a map file") from None
     if not isinstance(doc, dict):
         raise MapFormatError(f"{yaml_path}: expected a YAML mapping with image, resolution, origin")
     for key in ("image", "resolution", "origin"):
@@ -336,7 +348,7 @@ def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
     origin = doc["origin"]
     if resolution_m <= 0:
         raise MapFormatError(f"{yaml_path}: resolution must be positive, got {doc['resolution']}")
-    if not (isinstance(origin, list) and len(origin) == 3 and all(_is_finite_number(v) for v in origin)):
+    if not (isinstance(origin, list) and len(origin) == 3 and all(is_finite_number(v) for v in origin)):
         raise MapFormatError(f"{yaml_path}: origin must be [x, y, yaw] numbers, got {origin!r}")
     if abs(origin[2]) > 1e-9:
         raise MapFormatError(f"{yaml_path}: a rotated origin (yaw {origin[2]}) is not supported")
@@ -350,15 +362,11 @@ def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
     if not image_path.is_absolute():
         image_path = yaml_path.parent / image_path
     if not image_path.exists():
-        raise MapFormatError(f"{yaml_path}: image '{doc['image']}' not found at {image_path}")
+        raise MapFormatError(f"{shown(yaml_path)}: image {doc['image']!r} not found at {shown(image_path)}")
     value = _read_grey_image(image_path)[::-1].astype(float)
     p = value / 255.0 if negate else (255.0 - value) / 255.0
     origin_xy = (float(origin[0]), float(origin[1]))
     return RosMap(p, resolution_m, origin_xy, occupied_thresh, free_thresh, int(negate), yaml_path)
-
-
-def _is_finite_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def load_ros_map(yaml_path: str | os.PathLike, *, unknown_is_obstacle: bool = True) -> OccupancyGrid:

@@ -25,7 +25,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import struct
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -190,6 +192,14 @@ def _numbers(data, key: str, path: Path, shape: tuple | None = None) -> np.ndarr
     return value
 
 
+# What zipfile, zlib and numpy raise on a damaged archive: a bad CRC or deflate stream, a
+# compression method or encryption it does not support, a truncated or inconsistent member.
+ZIP_ERRORS = (
+    OSError, ValueError, KeyError, EOFError, RuntimeError, NotImplementedError, OverflowError,
+    zipfile.BadZipFile, zlib.error, struct.error,
+)  # fmt: skip
+
+
 def load_profile(path: str | os.PathLike) -> Profile:
     """Read and check a profile written by :func:`save_profile` (or a version 1 file)."""
     path = check_input_file(path, "profile", ProfileError, max_bytes=MAX_PROFILE_BYTES)
@@ -200,7 +210,7 @@ def load_profile(path: str | os.PathLike) -> Profile:
             return _profile_from(data, headers, path)
     except ProfileError:
         raise
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+    except ZIP_ERRORS as exc:
         raise ProfileError(f"{path}: not a readable profile ({type(exc).__name__}: {exc})") from None
 
 

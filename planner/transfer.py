@@ -17,7 +17,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from hfnav.planner.demos import Supervision, SupervisionSettings
-from hfnav.planner.features import FeatureSpec, cell_features
+from hfnav.planner.features import FeatureSpec, cell_features, stored_numbers
 from hfnav.planner.learn import FieldObjective, angle_errors
 
 __all__ = ["TRANSFER_SUPERVISION", "FeatureModel", "TransferResult", "fit_feature_model"]
@@ -52,15 +52,15 @@ class FeatureModel:
     @classmethod
     def from_arrays(cls, arrays: dict) -> FeatureModel:
         spec = FeatureSpec(
-            tuple(float(c) for c in arrays["centres_m"]),
-            float(arrays["width_m"]),
-            float(arrays["max_distance_m"]),
-            tuple(float(c) for c in arrays["goal_centres_m"]),
+            stored_numbers(arrays, "centres_m"),
+            stored_numbers(arrays, "width_m", scalar=True),
+            stored_numbers(arrays, "max_distance_m", scalar=True),
+            stored_numbers(arrays, "goal_centres_m"),
         )
-        w = np.asarray(arrays["weights"], float)
-        if w.shape != (3, spec.n_features) or not np.isfinite(w).all():
+        w = np.asarray(arrays["weights"])
+        if w.dtype.kind not in "iuf" or w.shape != (3, spec.n_features) or not np.isfinite(w).all():
             raise ValueError(f"feature weights must be finite with shape (3, {spec.n_features})")
-        return cls(w, spec)
+        return cls(w.astype(float), spec)
 
 
 @dataclass

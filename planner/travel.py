@@ -51,6 +51,7 @@ import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.linalg import splu
 
+from hfnav.planner.features import check_spec, stored_numbers
 from hfnav.planner.grid import in_bounds, xy_cell_to_ij
 
 __all__ = [
@@ -190,11 +191,7 @@ class TravelSpec:
     goal_centres_m: tuple[float, ...] = (0.5, 1.5, 3.0, 5.0)
 
     def __post_init__(self) -> None:
-        values = (*self.centres_m, *self.goal_centres_m, self.width_m, self.max_distance_m, self.turn_horizon_m)
-        if not (np.isfinite(values).all() and self.width_m > 0 and self.max_distance_m > 0):
-            raise ValueError("feature centres must be finite, width_m and max_distance_m > 0")
-        if self.turn_horizon_m <= 0 or min(self.goal_centres_m, default=1.0) <= 0 or not self.centres_m:
-            raise ValueError("turn_horizon_m and goal_centres_m must be > 0, centres_m non-empty")
+        check_spec(self.centres_m, self.goal_centres_m, self.width_m, self.max_distance_m, self.turn_horizon_m)
 
     @property
     def n_even(self) -> int:
@@ -397,13 +394,13 @@ class TravelModel:
     def from_arrays(cls, arrays: dict, prefix: str = "") -> TravelModel:
         arrays = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
         spec = TravelSpec(
-            tuple(float(v) for v in np.ravel(arrays["centres_m"])),
-            float(arrays["width_m"]),
-            float(arrays["max_distance_m"]),
-            float(arrays["turn_horizon_m"]),
-            tuple(float(v) for v in np.ravel(arrays["goal_centres_m"])),
+            stored_numbers(arrays, "centres_m"),
+            stored_numbers(arrays, "width_m", scalar=True),
+            stored_numbers(arrays, "max_distance_m", scalar=True),
+            stored_numbers(arrays, "turn_horizon_m", scalar=True),
+            stored_numbers(arrays, "goal_centres_m"),
         )
-        return cls(*(np.asarray(arrays[k], float) for k in ("fwd", "lat", "chiral")), spec)
+        return cls(*(np.asarray(stored_numbers(arrays, k)) for k in ("fwd", "lat", "chiral")), spec)
 
 
 @dataclass(frozen=True)
@@ -434,4 +431,7 @@ class TravelCells:
 
     @classmethod
     def from_arrays(cls, arrays: dict) -> TravelCells:
-        return cls(TravelModel.from_arrays(arrays, "model_"), np.asarray(arrays["residual"], float))
+        residual = np.asarray(arrays["residual"])
+        if residual.dtype.kind not in "iuf" or residual.ndim != 3 or len(residual) != 2:
+            raise ValueError(f"the residual must be numbers of shape (2, rows, cols), got {residual.shape}")
+        return cls(TravelModel.from_arrays(arrays, "model_"), residual.astype(float))

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.files import read_text
+from hfnav.planner.files import read_text, shown
 
 __all__ = ["COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "read_demo_csv"]
 
@@ -99,33 +99,40 @@ def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
         elif line.strip():
             body.append(line)
     if not body:
-        raise DemoCsvError(f"{path}: no column header line")
-    reader = csv.reader(io.StringIO("\n".join(body)))
-    names = [n.strip() for n in next(reader)]
-    missing = [c for c in REQUIRED if c not in names]
-    if missing:
-        raise DemoCsvError(f"{path}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED)})")
-    rows = []
-    for lineno, row in enumerate(reader, start=2):
-        if len(row) != len(names):
-            raise DemoCsvError(f"{path}: data row {lineno - 1} has {len(row)} fields, expected {len(names)}")
-        try:
-            rows.append([float(v) for v in row])
-        except ValueError:
-            raise DemoCsvError(f"{path}: data row {lineno - 1} has a non-numeric value") from None
+        raise DemoCsvError(f"{shown(path)}: no column header line")
+    try:
+        names, rows = _parse_rows(path, csv.reader(io.StringIO("\n".join(body))))
+    except csv.Error as exc:
+        raise DemoCsvError(f"{shown(path)}: malformed CSV ({exc})") from None
     if len(rows) < 2:
-        raise DemoCsvError(f"{path}: needs at least two poses, found {len(rows)}")
+        raise DemoCsvError(f"{shown(path)}: needs at least two poses, found {len(rows)}")
     data = np.array(rows)
     bad = ~np.isfinite(data)
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise DemoCsvError(f"{path}: NaN or infinite value in column {names[c]}, data row {r + 1}")
+        raise DemoCsvError(f"{shown(path)}: NaN or infinite value in column {shown(names[c])}, data row {r + 1}")
     columns = {n: data[:, k] for k, n in enumerate(names)}
     dt = np.diff(columns["t_s"])
     if (dt <= 0).any():
         r = int(np.flatnonzero(dt <= 0)[0])
-        raise DemoCsvError(f"{path}: time does not increase at data row {r + 2}")
+        raise DemoCsvError(f"{shown(path)}: time does not increase at data row {r + 2}")
     return DemoRecording(path, header, columns)
+
+
+def _parse_rows(path: Path, reader) -> tuple[list[str], list[list[float]]]:
+    names = [n.strip() for n in next(reader)]
+    missing = [c for c in REQUIRED if c not in names]
+    if missing:
+        raise DemoCsvError(f"{shown(path)}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED)})")
+    rows = []
+    for lineno, row in enumerate(reader, start=2):
+        if len(row) != len(names):
+            raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has {len(row)} fields, expected {len(names)}")
+        try:
+            rows.append([float(v) for v in row])
+        except ValueError:
+            raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has a non-numeric value") from None
+    return names, rows
 
 
 class DemoWriter:

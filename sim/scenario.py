@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hfnav.planner.demos import SupervisionSettings
-from hfnav.planner.files import read_text
+from hfnav.planner.files import read_text, shown
 from hfnav.planner.grid import OccupancyGrid
 from hfnav.planner.learn import LearnSettings
 from hfnav.sim.chair import ChairParams
@@ -38,6 +38,7 @@ __all__ = [
     "Task",
     "Wall",
     "load_scenario",
+    "read_toml",
 ]
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
@@ -189,12 +190,17 @@ def parse_cells(text: str, spec: GridSpec, path: Path) -> tuple[OccupancyGrid, n
 # -- the file ----------------------------------------------------------------------------------
 
 
-def _read_toml(path: Path) -> dict:
+def read_toml(path: Path) -> dict:
+    """The parsed TOML of a scenario file, or ScenarioError naming the file and the problem."""
     text = read_text(path, "scenario file", ScenarioError, max_bytes=MAX_SCENARIO_BYTES)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
+        raise ScenarioError(f"{shown(path)}: TOML syntax error: {exc}") from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise ScenarioError(f"{shown(path)}: not a usable scenario file ({exc})") from None
+    except RecursionError:
+        raise ScenarioError(f"{shown(path)}: values nested too deeply to be a scenario") from None
 
 
 def _scene(s: Table, base: Path) -> Scene:
@@ -261,7 +267,7 @@ def _scene_from(s: Table, base: Path, seen: tuple[Path, ...]) -> Scenario | None
 
 
 def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
-    top = Table(_read_toml(path), "", path, ScenarioError)  # read first: it refuses links that loop
+    top = Table(read_toml(path), "", path, ScenarioError)  # read first: it refuses links that loop
     seen = (*seen, path.resolve())
     base = path.parent
     name = top.string("name")

@@ -9,12 +9,13 @@ checks are declared in field metadata (:data:`POSITIVE`, :data:`NON_NEGATIVE`) a
 
 from __future__ import annotations
 
-import math
 import types
 import typing
 from dataclasses import MISSING, fields
 from pathlib import Path
 from typing import Any
+
+from hfnav.planner.files import is_finite_number
 
 __all__ = ["NON_NEGATIVE", "POSITIVE", "FieldError", "Table", "TableError", "read_table", "validate"]
 
@@ -74,7 +75,7 @@ class Table:
             return None
         if not _is_number(value):
             raise self.fail(key, f"must be a number, got {type(value).__name__}")
-        if not math.isfinite(value):
+        if not is_finite_number(value):
             raise self.fail(key, "must be finite")
         if integer:
             if not float(value).is_integer():
@@ -88,7 +89,7 @@ class Table:
             return None
         if not isinstance(value, list) or len(value) != n:
             raise self.fail(key, f"must be a list of {n} numbers, got {value!r}")
-        if not all(_is_number(v) and math.isfinite(v) for v in value):
+        if not all(is_finite_number(v) for v in value):
             raise self.fail(key, f"must hold {n} finite numbers, got {value!r}")
         return tuple(float(v) for v in value)
 
@@ -109,7 +110,7 @@ class Table:
         if "\x00" in value:
             raise self.fail(key, "must not contain a NUL character")
         if choices is not None and value not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)}, got '{value}'")
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
 
     def boolean(self, key: str) -> bool | None:

@@ -20,17 +20,16 @@ import copy
 import json
 import math
 import os
-import tomllib
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.files import read_text
 from hfnav.planner.grid import read_ros_map
 from hfnav.sim.demo_csv import COLUMNS, DemoWriter, read_demo_csv
-from hfnav.sim.scenario import MAX_SCENARIO_BYTES, Scenario, ScenarioError
+from hfnav.sim.scenario import Scenario, read_toml
 
 __all__ = ["Rotation", "TransformError", "dump_toml", "rotate_map", "rotate_scenario", "write_rotated"]
 
@@ -173,13 +172,6 @@ def rotate_scenario(raw: dict, rot: Rotation, *, name: str, source: Path) -> tup
     return new, files
 
 
-def _raw(path: Path) -> dict:
-    try:
-        return tomllib.loads(read_text(path, "scenario file", ScenarioError, max_bytes=MAX_SCENARIO_BYTES))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
-
-
 def _inline_scene(raw: dict, path: Path) -> dict:
     """``raw`` with ``[scene] from`` replaced by that file's scene (and grid), paths made absolute."""
     raw = dict(raw)
@@ -187,7 +179,7 @@ def _inline_scene(raw: dict, path: Path) -> dict:
     if source is None:
         return _absolute_paths(raw, path.parent)
     base_path = (path.parent / source).resolve()
-    base = _inline_scene(_raw(base_path), base_path)
+    base = _inline_scene(read_toml(base_path), base_path)
     raw["scene"] = base.get("scene", {})
     if "grid" not in raw and "grid" in base:
         raw["grid"] = base["grid"]
@@ -207,13 +199,19 @@ def _absolute_paths(raw: dict, base: Path) -> dict:
     return raw
 
 
+_TOML_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f]")
+
+
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
         return repr(float(v)) if isinstance(v, float) else str(v)
     if isinstance(v, str):
-        return f"'''\n{v}'''" if "\n" in v else json.dumps(v)
+        if "\n" in v and "'''" not in v and not _TOML_CONTROL.search(v.replace("\n", "")):
+            return f"'''\n{v}'''"  # cell drawings stay readable
+        # TOML takes any Unicode but control characters; json.dumps escapes all of those but DEL.
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
@@ -250,7 +248,7 @@ def write_rotated(scenario: Scenario, rot: Rotation, out: Path, name: str, add: 
     """
     from PIL import Image
 
-    raw = _inline_scene(_raw(scenario.path), scenario.path)
+    raw = _inline_scene(read_toml(scenario.path), scenario.path)
     new, files = rotate_scenario(raw, rot, name=name, source=scenario.path)
     folder = out.parent if str(out.parent) else Path(".")
     written = [out]

@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _input_errors() -> tuple[type[BaseException], ...]:
+def input_errors() -> tuple[type[BaseException], ...]:
+    """The exception types a command reports as one line and exit code 2: bad input, not bugs."""
     from hfnav.planner.demos import DemoError
     from hfnav.planner.grid import MapFormatError
     from hfnav.planner.learn import LearningError
@@ -103,11 +104,13 @@ def _input_errors() -> tuple[type[BaseException], ...]:
 
 def _run(args) -> int:
     """The command, with input errors as one line and exit code 2."""
-    errors = _input_errors()
+    errors = input_errors()
     try:
         return import_module(f"hfnav.tools.{args.command}").main(args)
     except errors as exc:
-        print(f"hfnav {args.command}: error: {exc}", file=sys.stderr)
+        # Always one line, even if a message quotes text from a file that held a line break.
+        message = " ".join(str(exc).split("\n")).replace("\r", " ")
+        print(f"hfnav {args.command}: error: {message}", file=sys.stderr)
         return 2
     except PermissionError as exc:
         print(f"hfnav {args.command}: error: {exc.filename}: permission denied", file=sys.stderr)

@@ -8,7 +8,7 @@ from hfnav.planner.metrics import hausdorff
 from hfnav.planner.paper_baseline import PaperBaseline, learn_paper
 from hfnav.planner.policy import extract_path, validity
 from hfnav.sim.scenario import load_scenario
-from tests.conftest import SCENARIOS, random_problem
+from tests.conftest import SCENARIOS, central_differences, random_problem
 
 EXPERIMENTS = ("wall", "hallway", "circle", "five_goals")
 
@@ -40,15 +40,7 @@ def test_adjoint_gradient_matches_central_differences(rng):
         theta = obj.initial_theta()
         _, grad, _ = obj.evaluate(theta)
         idx = rng.choice(theta.size, size=min(12, theta.size), replace=False)
-        h = 1e-5
-        fd = []
-        for k in idx:
-            e = np.zeros_like(theta)
-            e[k] = h
-            fp = obj.evaluate(theta + e, gradient=False)[0]
-            fm = obj.evaluate(theta - e, gradient=False)[0]
-            fd.append((fp - fm) / (2 * h))
-        fd = np.array(fd)
+        fd = central_differences(lambda th, o=obj: o.evaluate(th, gradient=False)[0], theta, idx, 1e-5)
         scale = max(np.abs(fd).max(), 1e-12)
         worst = max(worst, float(np.abs(grad[idx] - fd).max() / scale))
     assert worst <= 1e-6

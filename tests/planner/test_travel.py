@@ -18,7 +18,7 @@ from hfnav.planner.travel import (
     travel_frame,
 )
 from hfnav.planner.travel_fit import TravelFitSettings, TravelScene, cells_objective, model_objective
-from tests.conftest import random_problem
+from tests.conftest import central_differences, random_problem
 
 
 def _room(rng, rows=14, cols=20):
@@ -97,13 +97,7 @@ def test_the_adjoint_gradient_through_both_models_is_exact(case):
         theta = rng.normal(scale=0.3, size=objective.n_params)
         _, grad, _ = objective.value_and_grad(theta)
         probe = rng.choice(objective.n_params, size=min(30, objective.n_params), replace=False)
-        eps = 1e-6
-        fd = []
-        for k in probe:
-            e = np.zeros_like(theta)
-            e[k] = eps
-            fd.append((objective.value_and_grad(theta + e)[0] - objective.value_and_grad(theta - e)[0]) / (2 * eps))
-        fd = np.array(fd)
+        fd = central_differences(lambda th, o=objective: o.value_and_grad(th)[0], theta, probe, 1e-6)
         assert np.max(np.abs(fd - grad[probe])) <= 1e-6 * np.max(np.abs(fd))
 
 

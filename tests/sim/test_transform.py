@@ -3,15 +3,18 @@
 import math
 import subprocess
 import sys
+import tomllib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hfnav.sim.demo_csv import read_demo_csv
 from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.transform import Rotation, rotate_map
+from hfnav.sim.transform import Rotation, dump_toml, rotate_map
 from tests.conftest import ROOT, SCENARIOS
 
 
@@ -60,13 +63,18 @@ def test_rotation_keeps_handedness():
     assert _turning(rec.xy_m * [1, -1]) == pytest.approx(-_turning(rec.xy_m))  # a mirror would flip it
 
 
-def test_the_command_rotates_a_scene_its_task_and_its_demonstration(tmp_path):
-    out = tmp_path / "office_b_rot30.toml"
-    proc = subprocess.run(
-        [sys.executable, "-m", "hfnav.tools.cli", "transform", str(SCENARIOS / "office_b.toml"),
-         "--rotate-deg", "30", "--out", str(out)],
+def _transform(scenario: str, degrees: float, out) -> subprocess.CompletedProcess:
+    """``hfnav transform`` of a shipped scenario, run as a user would, with no standard input."""
+    return subprocess.run(
+        [sys.executable, "-m", "hfnav.tools.cli", "transform", str(SCENARIOS / scenario),
+         "--rotate-deg", str(degrees), "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
+
+
+def test_the_command_rotates_a_scene_its_task_and_its_demonstration(tmp_path):
+    out = tmp_path / "office_b_rot30.toml"
+    proc = _transform("office_b.toml", 30, out)
     assert proc.returncode == 0, proc.stderr
     original, turned = load_scenario(SCENARIOS / "office_b.toml"), load_scenario(out)
     rot = Rotation(math.radians(30.0))
@@ -83,21 +91,13 @@ def test_the_command_rotates_a_scene_its_task_and_its_demonstration(tmp_path):
     assert load_demos(problem, "heldout")[0].recording.xy_m.shape == a.xy_m.shape
     # All or nothing: a second run into the same files is refused without --force, nothing changed.
     before = out.read_text()
-    again = subprocess.run(
-        [sys.executable, "-m", "hfnav.tools.cli", "transform", str(SCENARIOS / "office_b.toml"),
-         "--rotate-deg", "45", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
+    again = _transform("office_b.toml", 45, out)
     assert again.returncode == 2 and "--force" in again.stderr and out.read_text() == before
 
 
 def test_a_scene_on_a_real_map_rotates_with_its_map(tmp_path):
     out = tmp_path / "sandbox_rot120.toml"
-    proc = subprocess.run(
-        [sys.executable, "-m", "hfnav.tools.cli", "transform", str(SCENARIOS / "sandbox.toml"),
-         "--rotate-deg", "120", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
+    proc = _transform("sandbox.toml", 120, out)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "sandbox_rot120_map.yaml").exists() and (tmp_path / "sandbox_rot120_map.pgm").exists()
     turned = build_problem(load_scenario(out))
@@ -107,3 +107,26 @@ def test_a_scene_on_a_real_map_rotates_with_its_map(tmp_path):
     # Conservative resampling only adds obstacle cells: the free area shrinks a little, never grows.
     free_before, free_after = (~original.grid.occupied).sum(), (~turned.grid.occupied).sum()
     assert 0.85 * free_before < free_after <= free_before
+
+
+TOML_KEYS = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8)
+TOML_SCALARS = st.one_of(
+    st.integers(-(2**63), 2**63 - 1), st.floats(allow_nan=False), st.booleans(), st.text(max_size=20)
+)
+
+
+@given(
+    doc=st.dictionaries(
+        TOML_KEYS,
+        st.one_of(
+            TOML_SCALARS,
+            st.lists(TOML_SCALARS, max_size=4),
+            st.dictionaries(TOML_KEYS, TOML_SCALARS, max_size=3),
+            st.lists(st.dictionaries(TOML_KEYS, TOML_SCALARS, min_size=1, max_size=3), min_size=1, max_size=3),
+        ),
+        max_size=5,
+    )
+)
+@settings(max_examples=200)
+def test_dump_toml_round_trips_any_text_and_numbers(doc):
+    assert tomllib.loads(dump_toml(doc)) == doc

@@ -10,23 +10,9 @@ import pytest
 
 from hfnav.planner.grid import OccupancyGrid, save_ros_map
 from hfnav.planner.profile import GridFingerprint, Profile, save_profile
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import ROOT, SCENARIOS, TINY_GRID_SCENARIO
 
-GRID = """
-name = "tiny"
-[grid]
-resolution_m = 1.0
-cells = \"\"\"
-##########
-#........#
-#...##...#
-#...##.G.#
-#........#
-##########
-\"\"\"
-[task]
-start_xy_m = [2.5, 2.5]
-"""
+GRID = TINY_GRID_SCENARIO
 
 DEMO_HEADER = "t_s,x_m,y_m,yaw_rad\n"
 

@@ -23,22 +23,9 @@ import pytest
 from PIL import Image
 
 from hfnav.tools.cli import main
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import ROOT, SCENARIOS, TINY_GRID_SCENARIO
 
-GRID = """name = "tiny"
-[grid]
-resolution_m = 1.0
-cells = \"\"\"
-##########
-#........#
-#...##...#
-#...##.G.#
-#........#
-##########
-\"\"\"
-[task]
-start_xy_m = [2.5, 2.5]
-"""
+GRID = TINY_GRID_SCENARIO
 SCENE = """name = "room"
 [[scene.walls]]
 from_xy_m = [0.0, 0.0]
@@ -85,6 +72,21 @@ def _profile_npz(tmp: Path, name: str, **arrays) -> Path:
     return path
 
 
+def _features_profile(tmp: Path, name: str, **spec) -> Path:
+    """A direction-aware features profile with default weights and the spec values ``spec``."""
+    from hfnav.planner.travel import TravelModel, TravelSpec
+
+    d = TravelSpec()
+    arrays = TravelModel(np.zeros(d.n_even), np.zeros(d.n_odd), np.zeros(d.n_even)).to_arrays()
+    arrays.update({k: np.asarray(v) for k, v in spec.items()})
+    return _profile_npz(tmp, name, kind=np.array("features"), **{f"data_{k}": v for k, v in arrays.items()})
+
+
+def _long_field_demo(tmp: Path) -> str:
+    (tmp / "wide.csv").write_text('t_s,x_m,y_m,yaw_rad\n0,2.5,2.5,0\n1,3.5,2.5,"' + "1" * 200_000 + '"\n')
+    return scenario(tmp, GRID + '[[demos]]\nfile = "wide.csv"\n')
+
+
 def _setup(tmp: Path) -> dict:
     """The files the cases refer to; returns named paths."""
     (tmp / "tiny.toml").write_text(GRID)
@@ -116,26 +118,41 @@ def tiny(**replace) -> str:
     return text
 
 
+def run_with(text: str, name: str = "s.toml"):
+    """A case that runs the scenario ``text``, saved as ``name``, into ``<tmp>/out``."""
+    return lambda t: ["run", scenario(t, text, name), "--out", t / "out"]
+
+
+def learn_with(text: str, name: str = "s.toml"):
+    """A case that learns from the scenario ``text``, saved as ``name``, into ``<tmp>/out/p.npz``."""
+    return lambda t: ["learn", scenario(t, text, name), "--out", t / "out" / "p.npz"]
+
+
+def teleop_tiny(*extra: str):
+    """A case that records teleop on the shared tiny scenario into ``<tmp>/out/d.csv``."""
+    return lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", *extra]
+
+
 # Each case: (id, a function of the temporary folder returning argv, words the one line must hold).
 CASES = [
     # -- output names and overwrites --------------------------------------------------------
-    ("name with ..", lambda t: ["run", scenario(t, tiny(tiny="../../escape")), "--out", t / "out"], ["'name'"]),
+    ("name with ..", run_with(tiny(tiny="../../escape")), ["'name'"]),
     (
         "absolute name",
-        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"/tmp/abs"')), "--out", t / "out"],
+        run_with(GRID.replace('"tiny"', '"/tmp/abs"')),
         ["'name'"],
     ),
     (
         "name with NUL",
-        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"a\\u0000b"')), "--out", t / "out"],
+        run_with(GRID.replace('"tiny"', '"a\\u0000b"')),
         ["'name'"],
     ),
     (
         "300-character name",
-        lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"' + "n" * 300 + '"')), "--out", t / "out"],
+        run_with(GRID.replace('"tiny"', '"' + "n" * 300 + '"')),
         ["'name'"],
     ),
-    ("name '.'", lambda t: ["run", scenario(t, GRID.replace('"tiny"', '"."')), "--out", t / "out"], ["'name'"]),
+    ("name '.'", run_with(GRID.replace('"tiny"', '"."')), ["'name'"]),
     (
         "teleop .rrd as the csv",
         lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.rrd", "--input", f"script:{t / 's.script'}"],
@@ -164,7 +181,7 @@ CASES = [
     ("scenario is binary", lambda t: ["learn", t / "binary.yaml", "--out", t / "out" / "p.npz"], ["not a text file"]),
     (
         "demo is a FIFO",
-        lambda t: ["learn", scenario(t, GRID + '[[demos]]\nfile = "fifo"\n'), "--out", t / "out" / "p.npz"],
+        learn_with(GRID + '[[demos]]\nfile = "fifo"\n'),
         ["FIFO"],
     ),
     ("map YAML is binary", lambda t: ["field", t / "binary.yaml", "--goal-xy-m", "1", "1"], ["not a text file"]),
@@ -176,134 +193,94 @@ CASES = [
     ),
     (
         "scene too large for memory",
-        lambda t: [
-            "run",
-            scenario(t, SCENE + "[grid]\nresolution_m = 0.01\nbounds_xy_m = [[0, 0], [500, 500]]\n"),
-            "--out",
-            t / "out",
-        ],
+        run_with(SCENE + "[grid]\nresolution_m = 0.01\nbounds_xy_m = [[0, 0], [500, 500]]\n"),
         ["cells", "more than"],
     ),
     # -- scenario values --------------------------------------------------------------------
     (
         "infinite bounds",
-        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [inf, 5]]\n"), "--out", t / "out"],
+        run_with(SCENE + "[grid]\nbounds_xy_m = [[0, 0], [inf, 5]]\n"),
         ["bounds_xy_m"],
     ),
     (
         "string in bounds",
-        lambda t: ["run", scenario(t, SCENE + '[grid]\nbounds_xy_m = [[0, 0], ["5", 5]]\n'), "--out", t / "out"],
+        run_with(SCENE + '[grid]\nbounds_xy_m = [[0, 0], ["5", 5]]\n'),
         ["bounds_xy_m"],
     ),
     (
         "bool in bounds",
-        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [true, 5]]\n"), "--out", t / "out"],
+        run_with(SCENE + "[grid]\nbounds_xy_m = [[0, 0], [true, 5]]\n"),
         ["bounds_xy_m"],
     ),
     (
         "three bounds corners",
-        lambda t: ["run", scenario(t, SCENE + "[grid]\nbounds_xy_m = [[0, 0], [4, 4], [5, 5]]\n"), "--out", t / "out"],
+        run_with(SCENE + "[grid]\nbounds_xy_m = [[0, 0], [4, 4], [5, 5]]\n"),
         ["bounds_xy_m"],
     ),
     (
         "string in cells_rc",
-        lambda t: [
-            "learn",
-            scenario(t, GRID + '[[demos]]\ncells_rc = [[2, 2], ["3", 3]]\n'),
-            "--out",
-            t / "out" / "p.npz",
-        ],
+        learn_with(GRID + '[[demos]]\ncells_rc = [[2, 2], ["3", 3]]\n'),
         ["cells_rc"],
     ),
     (
         "bool in cells_rc",
-        lambda t: [
-            "learn",
-            scenario(t, GRID + "[[demos]]\ncells_rc = [[2, 2], [true, 3]]\n"),
-            "--out",
-            t / "out" / "p.npz",
-        ],
+        learn_with(GRID + "[[demos]]\ncells_rc = [[2, 2], [true, 3]]\n"),
         ["cells_rc"],
     ),
     (
         "negative resolution",
-        lambda t: [
-            "learn",
-            scenario(t, tiny(**{"resolution_m = 1.0": "resolution_m = -1.0"})),
-            "--out",
-            t / "out" / "p.npz",
-        ],
+        learn_with(tiny(**{"resolution_m = 1.0": "resolution_m = -1.0"})),
         ["resolution_m", "> 0"],
     ),
     (
         "bool resolution",
-        lambda t: [
-            "learn",
-            scenario(t, tiny(**{"resolution_m = 1.0": "resolution_m = true"})),
-            "--out",
-            t / "out" / "p.npz",
-        ],
+        learn_with(tiny(**{"resolution_m = 1.0": "resolution_m = true"})),
         ["resolution_m", "number"],
     ),
     (
         "float max_evaluations",
-        lambda t: [
-            "learn",
-            scenario(t, GRID + "[learn.optimizer]\nmax_evaluations = 2.5\n"),
-            "--out",
-            t / "out" / "p.npz",
-        ],
+        learn_with(GRID + "[learn.optimizer]\nmax_evaluations = 2.5\n"),
         ["whole number"],
     ),
     (
         "unknown key",
-        lambda t: ["learn", scenario(t, GRID + "[task.extra]\nx = 1\n"), "--out", t / "out" / "p.npz"],
+        learn_with(GRID + "[task.extra]\nx = 1\n"),
         ["unknown key"],
     ),
     (
         "urdf is '.'",
-        lambda t: ["run", scenario(t, SCENE + '[[scene.models]]\nurdf = "."\n'), "--out", t / "out"],
+        run_with(SCENE + '[[scene.models]]\nurdf = "."\n'),
         ["urdf"],
     ),
     (
         "urdf missing",
-        lambda t: ["run", scenario(t, SCENE + '[[scene.models]]\nurdf = "no/such.urdf"\n'), "--out", t / "out"],
+        run_with(SCENE + '[[scene.models]]\nurdf = "no/such.urdf"\n'),
         ["urdf"],
     ),
     (
         "floor above every obstacle",
-        lambda t: ["run", scenario(t, SCENE + "[grid]\nfloor_threshold_m = 100.0\n"), "--out", t / "out"],
+        run_with(SCENE + "[grid]\nfloor_threshold_m = 100.0\n"),
         ["floor_threshold_m"],
     ),
     (
         "missing map",
-        lambda t: [
-            "run",
-            scenario(t, SCENE.replace("[[scene.walls]]", '[scene]\nmap = "gone.yaml"\n[[scene.walls]]', 1)),
-            "--out",
-            t / "out",
-        ],
+        run_with(SCENE.replace("[[scene.walls]]", '[scene]\nmap = "gone.yaml"\n[[scene.walls]]', 1)),
         ["gone.yaml"],
     ),
     (
         "scene from a loop",
-        lambda t: ["run", scenario(t, 'name = "a"\n[scene]\nfrom = "a.toml"\n', "a.toml"), "--out", t / "out"],
+        run_with('name = "a"\n[scene]\nfrom = "a.toml"\n', "a.toml"),
         ["loop"],
     ),
-    ("TOML syntax", lambda t: ["run", scenario(t, 'name = "x"\n[task\n'), "--out", t / "out"], ["TOML syntax"]),
+    ("TOML syntax", run_with('name = "x"\n[task\n'), ["TOML syntax"]),
     (
         "start inside a wall",
-        lambda t: [
-            "run",
-            scenario(t, tiny(**{"start_xy_m = [2.5, 2.5]": "start_xy_m = [4.5, 2.5]"})),
-            "--out",
-            t / "out",
-        ],
+        run_with(tiny(**{"start_xy_m = [2.5, 2.5]": "start_xy_m = [4.5, 2.5]"})),
         ["inside an obstacle"],
     ),
     (
         "demo never reaches the goal",
-        lambda t: ["learn", scenario(t, GRID + '[[demos]]\nfile = "short.csv"\n'), "--out", t / "out" / "p.npz"],
+        learn_with(GRID + '[[demos]]\nfile = "short.csv"\n'),
         ["ends", "--accept-incomplete"],
     ),
     # -- map files --------------------------------------------------------------------------
@@ -424,12 +401,12 @@ CASES = [
     ("start jitter inf", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--start-jitter-m", "inf"], ["finite"]),
     (
         "max duration nan",
-        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--max-duration-s", "nan"],
+        teleop_tiny("--max-duration-s", "nan"),
         ["finite"],
     ),
     (
         "max duration -5",
-        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--max-duration-s", "-5"],
+        teleop_tiny("--max-duration-s", "-5"),
         ["> 0"],
     ),
     ("seed -1", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--seed", "-1"], ["seed"]),
@@ -441,27 +418,18 @@ CASES = [
     ),
     (
         "unknown input",
-        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--input", "joystick9"],
+        teleop_tiny("--input", "joystick9"),
         ["--input"],
     ),
     (
         "gui without a display",
-        lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", "--input", "gui"],
+        teleop_tiny("--input", "gui"),
         ["display"],
     ),
-    ("terminal without a terminal", lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv"], ["terminal"]),
+    ("terminal without a terminal", teleop_tiny(), ["terminal"]),
     (
         "bad --live address",
-        lambda t: [
-            "teleop",
-            t / "tiny.toml",
-            "--out",
-            t / "out" / "d.csv",
-            "--input",
-            "script:x",
-            "--live",
-            "nonsense",
-        ],
+        teleop_tiny("--input", "script:x", "--live", "nonsense"),
         ["--live"],
     ),
     (
@@ -500,6 +468,54 @@ CASES = [
         ["cells-axis only"],
     ),
     ("scenarios of a missing folder", lambda t: ["scenarios", t / "nope"], ["not a folder"]),
+    # -- found by the fuzzers: parser limits, quoted line breaks, feature specs that never end ----
+    ("5000-digit number", run_with(tiny(**{"resolution_m = 1.0": "resolution_m = " + "1" * 5000})), ["digits"]),
+    ("TOML nested 100,000 deep", run_with('name = "deep"\na = ' + "[" * 100_000), ["nested too deeply"]),
+    (
+        "YAML 5000-digit number",
+        lambda t: ["field", _ros_map(t, "image: m.pgm\nresolution: " + "1" * 5000 + "\norigin: [0, 0, 0]\n", "d")],
+        ["digits"],
+    ),
+    ("YAML nested 100,000 deep", lambda t: ["field", _ros_map(t, "a: " + "[" * 100_000, "e")], ["nested too deeply"]),
+    (
+        "image name with a line break",
+        lambda t: ["field", _ros_map(t, 'image: "a\\nb.pgm"\nresolution: 0.1\norigin: [0, 0, 0]\n', "nl")],
+        ["not found", "\\n"],
+    ),
+    (
+        "CSV field of 200 KB",
+        lambda t: ["learn", _long_field_demo(t), "--out", t / "out" / "p.npz"],
+        ["malformed CSV"],
+    ),
+    (
+        "features looking 1e12 m ahead",
+        lambda t: [
+            "run",
+            t / "tiny.toml",
+            "--out",
+            t / "out",
+            "--profile",
+            _features_profile(t, "f.npz", turn_horizon_m=1e12),
+        ],
+        ["look-ahead"],
+    ),
+    (
+        "features of width 0",
+        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _features_profile(t, "w.npz", width_m=0.0)],
+        ["width_m"],
+    ),
+    (
+        "features centres as text",
+        lambda t: [
+            "run",
+            t / "tiny.toml",
+            "--out",
+            t / "out",
+            "--profile",
+            _features_profile(t, "c.npz", centres_m="0.2"),
+        ],
+        ["centres_m"],
+    ),
 ]
 
 
