@@ -384,9 +384,10 @@ def save_ros_map(
 ) -> Path:
     """Write ``grid`` as a ROS map_server YAML and its image (PGM, or PNG by the suffix).
 
-    Obstacles are written as 0 and free cells as 254 (map_server's own convention), with
-    ``negate: 0``, ``occupied_thresh: 0.65`` and ``free_thresh: 0.196``, so that
-    :func:`load_ros_map` reads the same grid back.
+    Obstacles are written as 0, free cells as 254 and the cells ``meta["unknown"]`` marks (if
+    any) as 205, map_server's own trinary convention, with ``negate: 0``,
+    ``occupied_thresh: 0.65`` and ``free_thresh: 0.196``, so that :func:`load_ros_map` reads the
+    same grid (and unknown cells) back.
 
     Parameters
     ----------
@@ -406,7 +407,11 @@ def save_ros_map(
     yaml_path = Path(yaml_path)
     image_path = Path(image_path) if image_path is not None else yaml_path.with_suffix(".pgm")
     image_format = "PNG" if image_path.suffix.lower() == ".png" else "PPM"
-    pixels = np.where(grid.occupied[::-1], 0, 254).astype(np.uint8)
+    unknown = grid.meta.get("unknown")
+    classes = np.where(grid.occupied, 0, 254)
+    if unknown is not None and np.shape(unknown) == grid.shape:
+        classes = np.where(unknown, 205, classes)
+    pixels = classes[::-1].astype(np.uint8)
     ox, oy = grid.origin_xy_m
     text = (
         f"image: {image_name or image_path.name}\n"

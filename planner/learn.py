@@ -192,7 +192,8 @@ class FieldObjective:
         if not gradient:
             return loss, None, cos
         dl_dcos = -p * self.sup_weight * one_minus ** (p - 1)
-        dcos_dpi = self.sup_dir / norm[:, None] - (cos / norm**2)[:, None] * pi
+        # (d - cos pi/|pi|) / |pi|, in this order so that a deep field's tiny |pi| cannot overflow.
+        dcos_dpi = (self.sup_dir - cos[:, None] * (pi / norm[:, None])) / norm[:, None]
         g_pi = dl_dcos[:, None] * dcos_dpi
         dl_du = np.zeros(self.padded_size)
         nb = self.sup_nbr

@@ -26,6 +26,9 @@ __all__ = ["Chair", "ChairParams", "ChairState", "chair_urdf"]
 SCENE_GROUP = 1
 CHAIR_GROUP = 2
 FLOOR_GROUP = 4
+# What the scene collides with: the chair, and rays (whose own group is 1); never the floor
+# or itself, so that static pieces resting on the floor cost nothing per step.
+SCENE_MASK = CHAIR_GROUP | SCENE_GROUP
 
 
 @dataclass(frozen=True)

@@ -116,10 +116,10 @@ def _check_size(shape, resolution_m: float, max_cells: int | None, where) -> Non
 
 
 def _measure(world, scenario: Scenario, max_cells: int | None) -> OccupancyGrid:
-    """Ray-cast the scenario's grid, refusing one too large to solve or with nothing measured."""
+    """Measure the scenario's grid, refusing one too large to solve or with nothing measured."""
     _, shape, res = world.grid_frame(scenario.grid)
     _check_size(shape, res, max_cells, scenario.path)
-    grid = world.ray_cast_occupancy(scenario.grid)
+    grid = world.measure_occupancy(scenario.grid)
     if not grid.occupied.any() and world.static_bodies:
         top = float(world.static_aabb()[1][2])
         raise TaskError(
@@ -143,12 +143,12 @@ def build_problem(
     ----------
     scenario : Scenario
     resolution_m : float, optional
-        Cell size of the ray-cast grid (default: ``[grid] resolution_m``). Grid-only scenarios
+        Cell size of the measured grid (default: ``[grid] resolution_m``). Grid-only scenarios
         fix their own.
     inflate_m : float, optional
         C-space inflation radius (default: :func:`inflation_radius_m`).
     world : sim.world.World, optional
-        An open world of this scenario to ray-cast in; one is built (and closed) when omitted.
+        An open world of this scenario to measure in; one is built (and closed) when omitted.
     max_cells : int, optional
         Refuse a grid with more cells (checked before it is ray cast), naming its size.
     """

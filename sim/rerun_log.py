@@ -5,7 +5,8 @@ a context manager: leaving the block normally flushes and closes the file, leavi
 exception drops the file. (The commands give it a temporary path of their output set, so a
 recording appears only together with the rest of a command's outputs.) Entity paths:
 
-``world/map/occupancy``, ``world/map/cspace``       static images at metric scale
+``world/map/occupancy``, ``world/map/cspace``       static images at metric scale (a map's
+                                                     unknown cells blue-grey)
 ``world/fields/<label>/potential``                   colour-mapped ``log10 u`` image
 ``world/arrows/<label>``                             subsampled descent arrows
 ``world/demos/<k>``                                  demonstration line strips
@@ -35,6 +36,8 @@ import rerun.blueprint as rrb
 
 __all__ = ["RunLog"]
 
+# A map's unknown cells, in the map image and the figures alike.
+UNKNOWN_RGB = (150, 170, 205)
 _FIELD_COLOURS = {"generic": (90, 160, 255), "learned": (255, 120, 60), "transfer": (80, 200, 120)}
 
 
@@ -92,8 +95,13 @@ class RunLog:
         )
 
     def log_map(self, grid, cspace=None) -> None:
-        """The occupancy grid (and its C-space), static, at metric scale."""
-        img = np.where(grid.occupied[::-1], 40, 235).astype(np.uint8)
+        """The occupancy grid (and its C-space), static, at metric scale: free cells light,
+        obstacles dark, a map's unknown cells (``grid.meta["unknown"]``) blue-grey."""
+        img = np.where(grid.occupied[..., None], (40, 40, 40), (235, 235, 235))
+        unknown = grid.meta.get("unknown")
+        if unknown is not None:
+            img[unknown] = UNKNOWN_RGB
+        img = img[::-1].astype(np.uint8)
         self._image_transform("world/map", grid)
         self.rec.log("world/map/occupancy", rr.Image(img, draw_order=-10.0), static=True)
         if cspace is not None:

@@ -24,7 +24,7 @@ from hfnav.planner.grid import OccupancyGrid
 from hfnav.planner.learn import LearnSettings
 from hfnav.sim.chair import ChairParams
 from hfnav.sim.controller import ControllerSettings
-from hfnav.sim.tables import NON_NEGATIVE, POSITIVE, FieldError, Table, TableError, read_table, validate
+from hfnav.sim.tables import NON_NEGATIVE, POSITIVE, FieldError, Table, TableError, one_of, read_table, validate
 
 __all__ = [
     "Box",
@@ -77,8 +77,12 @@ class Model:
 
 @dataclass(frozen=True)
 class Scene:
+    """``unknown``: what a map's unknown cells are for planning, ``"obstacle"`` (the default, as
+    a careful planner treats space it has not seen) or ``"free"``."""
+
     map: Path | None = None
     wall_height_m: float = field(default=1.0, metadata=POSITIVE)
+    unknown: str = field(default="obstacle", metadata=one_of("obstacle", "free"))
     walls: tuple[Wall, ...] = ()
     boxes: tuple[Box, ...] = ()
     models: tuple[Model, ...] = ()
@@ -94,8 +98,12 @@ class GridSpec:
     """How the planning grid is obtained.
 
     ``cells`` (grid-only scenarios) gives the occupancy directly as text rows, top row first:
-    ``#`` obstacle, ``.`` free, ``G`` goal. Otherwise the grid is ray-cast from the scene
-    over ``bounds_xy_m`` (default: the scene's extent plus one cell).
+    ``#`` obstacle, ``.`` free, ``G`` goal. Otherwise the grid is measured from the scene
+    over ``bounds_xy_m`` (default: the scene's extent plus one cell): ``occupancy``
+    ``"conservative"`` marks every cell an obstacle touches, ``"centre"`` only the cells whose
+    centre an obstacle covers (see :mod:`hfnav.sim.world`); the default is conservative for
+    scenes with a map and centre otherwise. URDF models are sampled by rays at most
+    ``model_sample_m`` apart.
     """
 
     resolution_m: float = field(default=0.1, metadata=POSITIVE)
@@ -104,6 +112,8 @@ class GridSpec:
     bounds_xy_m: tuple[tuple[float, float], tuple[float, float]] | None = None
     floor_threshold_m: float = field(default=0.03, metadata=NON_NEGATIVE)
     inflate_m: float | None = field(default=None, metadata=NON_NEGATIVE)
+    occupancy: str | None = field(default=None, metadata=one_of("conservative", "centre"))
+    model_sample_m: float = field(default=0.02, metadata=POSITIVE)
 
     def __post_init__(self) -> None:
         validate(self)

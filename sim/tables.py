@@ -17,7 +17,7 @@ from typing import Any
 
 from hfnav.planner.files import is_finite_number
 
-__all__ = ["NON_NEGATIVE", "POSITIVE", "FieldError", "Table", "TableError", "read_table", "validate"]
+__all__ = ["NON_NEGATIVE", "POSITIVE", "FieldError", "Table", "TableError", "one_of", "read_table", "validate"]
 
 
 class TableError(ValueError):
@@ -34,6 +34,11 @@ class FieldError(ValueError):
 
 POSITIVE = {"check": (lambda v: v > 0, "must be > 0")}
 NON_NEGATIVE = {"check": (lambda v: v >= 0, "must be >= 0")}
+
+
+def one_of(*choices: str) -> dict:
+    """Field metadata: the value must be one of ``choices``."""
+    return {"check": (lambda v: v in choices, f"must be one of {', '.join(choices)}")}
 
 
 def validate(obj) -> None:

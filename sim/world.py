@@ -1,12 +1,28 @@
-"""PyBullet scenes from scenarios, and their occupancy grids measured by ray casting.
+"""PyBullet scenes from scenarios, and their occupancy grids.
 
 One :class:`World` owns one physics client, always passed explicitly. It is a context
 manager: leaving it disconnects the client, so no state leaks between episodes.
 
-Occupancy is measured, not copied from the scenario: a vertical ray per cell centre is cast
-from above everything down to ``floor_threshold_m`` with ``rayTestBatch``, in chunks of at
-most 16383 rays (the batch returns one result fewer than it is given at 16384), and the
-chair's collision group is masked out so it never shows up in the grid.
+Static geometry. Every wall, box and extruded map rectangle is a box. A scene of at most
+``join_above`` (64) boxes gets a box body per box, for exact box contacts. A larger one, such as
+a SLAM map of thousands of wall pieces, is joined into static triangle-mesh bodies of up to
+``pieces_per_body`` boxes (4096: PyBullet refuses a mesh of much more than 32k vertices, a
+compound shape keeps only 16 children and a multibody 128 links), so the broadphase sees one
+body, with Bullet's BVH over its triangles, instead of thousands. The scene collides with the
+chair and with rays, never with the floor or itself, so pieces resting on the floor cost nothing
+per step. URDF models stay bodies of their own.
+
+Occupancy. ``[grid] occupancy = "conservative"`` (the default for scenes with a map) marks a
+cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`), and URDF models,
+whose geometry is not boxes, are sampled by vertical rays on a lattice of at most
+``model_sample_m`` spacing over their bounding boxes. ``"centre"`` (the default for scenes
+without a map, whose demonstrations were recorded against it) is one vertical ray per cell
+centre, which loses obstacles that cover no centre. Rays are cast from
+above everything down to ``floor_threshold_m`` with ``rayTestBatch``, in chunks of at most 16383
+rays (the batch returns one result fewer than it is given at 16384), and the chair's collision
+group is masked out so it never shows up in the grid. A ROS map's unknown cells are carried
+into the grid as ``meta["unknown"]`` (any cell that overlaps an unknown pixel), and blocked for
+planning unless ``[scene] unknown = "free"``; they are not walls in the simulation.
 """
 
 from __future__ import annotations
@@ -17,14 +33,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hfnav.planner.grid import OccupancyGrid, load_ros_map
-from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP
+from hfnav.planner.grid import OccupancyGrid, RosMap, read_ros_map
+from hfnav.planner.raster import downsample_any, rasterize_rectangles
+from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP, SCENE_MASK
 from hfnav.sim.scenario import GridSpec, Scenario, ScenarioError
 
 __all__ = ["RAY_BATCH", "SceneBox", "World", "merge_rectangles"]
 
 RAY_BATCH = 16383
 PHYSICS_DT_S = 1.0 / 240.0
+PIECES_PER_BODY = 4096
+JOIN_ABOVE = 64
 
 
 @dataclass(frozen=True)
@@ -35,6 +54,27 @@ class SceneBox:
     half_size_m: tuple[float, float, float]
     yaw_rad: float
     label: str
+
+
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+# Twelve outward-facing triangles of the box whose corners are _CORNERS.
+_FACES = np.array(
+    [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+     (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+)  # fmt: skip
+
+
+def _box_mesh(boxes: list[SceneBox]) -> tuple[np.ndarray, np.ndarray]:
+    """One triangle mesh of many boxes: vertices (8N, 3) in metres and indices (36N,)."""
+    half = np.array([b.half_size_m for b in boxes])
+    centre = np.array([b.center_m for b in boxes])
+    yaw = np.array([b.yaw_rad for b in boxes])
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    local = _CORNERS[None] * half[:, None]  # (N, 8, 3)
+    world = np.stack([c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1], local[..., 2]], -1)
+    vertices = (world + centre[:, None]).reshape(-1, 3)
+    indices = (_FACES[None] + 8 * np.arange(len(boxes))[:, None, None]).reshape(-1)
+    return vertices, indices
 
 
 def merge_rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
@@ -73,9 +113,23 @@ class World:
     scenario : Scenario
     gui : bool
         Connect with the GUI instead of DIRECT (needs a display).
+    join_above : int, keyword-only
+        With more static boxes than this, they are joined into mesh bodies; with this many or
+        fewer, each is a box body of its own (exact box contacts).
+    pieces_per_body : int, keyword-only
+        Boxes per joined mesh body.
     """
 
-    def __init__(self, scenario: Scenario, *, gui: bool = False):
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        gui: bool = False,
+        join_above: int = JOIN_ABOVE,
+        pieces_per_body: int = PIECES_PER_BODY,
+    ):
+        if pieces_per_body < 1 or join_above < 0:
+            raise ValueError("need pieces_per_body >= 1 and join_above >= 0")
         from hfnav.sim import import_pybullet
 
         pb = import_pybullet()
@@ -83,6 +137,8 @@ class World:
 
         self.pb = pb
         self.scenario = scenario
+        self.gui = gui
+        self.join_above, self.pieces_per_body = int(join_above), int(pieces_per_body)
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")
@@ -96,6 +152,7 @@ class World:
         self.static_bodies: list[int] = []
         self.boxes: list[SceneBox] = []
         self.model_bodies: list[tuple[int, str]] = []
+        self.ros_map: RosMap | None = None
         self._build()
 
     def __enter__(self) -> World:
@@ -110,29 +167,44 @@ class World:
             self.client = None
 
     # -- building -----------------------------------------------------------------------------
-    def add_box(self, center_xy_m, size_m, yaw_rad: float = 0.0, *, label: str = "box", z0_m: float = 0.0) -> int:
-        """A static box standing on the floor (or from ``z0_m``)."""
-        pb = self.pb
+    def add_box(self, center_xy_m, size_m, yaw_rad: float = 0.0, *, label: str = "box", z0_m: float = 0.0) -> None:
+        """A static box standing on the floor (or from ``z0_m``); it becomes part of the static
+        body when the world is built."""
         sx, sy, sz = (float(v) for v in size_m)
-        half = (sx / 2, sy / 2, sz / 2)
-        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
-        vis = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.75, 0.72, 0.68, 1], physicsClientId=self.client
-        )
         centre = (float(center_xy_m[0]), float(center_xy_m[1]), z0_m + sz / 2)
-        body = pb.createMultiBody(
-            0.0, col, vis, centre, pb.getQuaternionFromEuler([0, 0, yaw_rad]), physicsClientId=self.client
-        )
-        pb.setCollisionFilterGroupMask(body, -1, SCENE_GROUP, -1, physicsClientId=self.client)
-        self.static_bodies.append(body)
-        self.boxes.append(SceneBox(centre, half, float(yaw_rad), label))
-        return body
+        self.boxes.append(SceneBox(centre, (sx / 2, sy / 2, sz / 2), float(yaw_rad), label))
 
-    def add_wall(self, from_xy_m, to_xy_m, thickness_m: float, height_m: float) -> int:
+    def _create_static_bodies(self) -> None:
+        """A box body per box, or (more than ``join_above`` boxes) static triangle-mesh bodies
+        of at most ``pieces_per_body`` boxes each."""
+        pb = self.pb
+        n = self.pieces_per_body if len(self.boxes) > self.join_above else 1
+        colour = [0.75, 0.72, 0.68, 1]
+        for a in range(0, len(self.boxes), n):
+            chunk = self.boxes[a : a + n]
+            if n == 1:
+                (box,) = chunk
+                shape = {"shapeType": pb.GEOM_BOX, "halfExtents": list(box.half_size_m)}
+                pose = (list(box.center_m), pb.getQuaternionFromEuler([0, 0, box.yaw_rad]))
+            else:
+                vertices, indices = _box_mesh(chunk)
+                shape = {"shapeType": pb.GEOM_MESH, "vertices": vertices.tolist(), "indices": indices.tolist()}
+                pose = ([0, 0, 0], [0, 0, 0, 1])
+            col = pb.createCollisionShape(
+                **shape, flags=pb.GEOM_FORCE_CONCAVE_TRIMESH if n > 1 else 0, physicsClientId=self.client
+            )
+            vis = pb.createVisualShape(**shape, rgbaColor=colour, physicsClientId=self.client) if self.gui else -1
+            if col < 0:
+                raise RuntimeError("PyBullet could not build the static scene")
+            body = pb.createMultiBody(0.0, col, vis, *pose, physicsClientId=self.client)
+            pb.setCollisionFilterGroupMask(body, -1, SCENE_GROUP, SCENE_MASK, physicsClientId=self.client)
+            self.static_bodies.append(body)
+
+    def add_wall(self, from_xy_m, to_xy_m, thickness_m: float, height_m: float) -> None:
         (x0, y0), (x1, y1) = from_xy_m, to_xy_m
         length = math.hypot(x1 - x0, y1 - y0) + thickness_m  # square ends that close corners
         yaw = math.atan2(y1 - y0, x1 - x0)
-        return self.add_box(((x0 + x1) / 2, (y0 + y1) / 2), (length, thickness_m, height_m), yaw, label="wall")
+        self.add_box(((x0 + x1) / 2, (y0 + y1) / 2), (length, thickness_m, height_m), yaw, label="wall")
 
     def extrude(self, grid: OccupancyGrid, height_m: float, *, label: str = "map") -> None:
         """Turn a grid's occupied cells into static boxes (merged into rectangles)."""
@@ -155,7 +227,7 @@ class World:
         except pb.error:
             raise ScenarioError(f"{self.scenario.path}: cannot load the model '{urdf}' (not a valid URDF)") from None
         for link in range(-1, pb.getNumJoints(body, physicsClientId=self.client)):
-            pb.setCollisionFilterGroupMask(body, link, SCENE_GROUP, -1, physicsClientId=self.client)
+            pb.setCollisionFilterGroupMask(body, link, SCENE_GROUP, SCENE_MASK, physicsClientId=self.client)
         self.static_bodies.append(body)
         self.model_bodies.append((body, os.path.basename(urdf)))
         return body
@@ -171,23 +243,33 @@ class World:
             ringed = OccupancyGrid(np.pad(grid.occupied, 1, constant_values=True), res, (ox - res, oy - res))
             self.extrude(ringed, scene.wall_height_m, label="cell")
         if scene.map is not None:
-            self.extrude(load_ros_map(scene.map), scene.wall_height_m)
+            self.ros_map = read_ros_map(scene.map)
+            # Only the occupied cells are walls; unknown space is a planning choice, not a wall.
+            self.extrude(self.ros_map.grid(unknown_is_obstacle=False), scene.wall_height_m)
         for w in scene.walls:
             self.add_wall(w.from_xy_m, w.to_xy_m, w.thickness_m, w.height_m)
         for b in scene.boxes:
             self.add_box(b.center_xy_m, b.size_m, b.yaw_rad, label="furniture")
+        self._create_static_bodies()
         for m in scene.models:
             self.add_model(m.urdf, m.position_m, m.yaw_rad, m.scale)
 
     # -- measuring ----------------------------------------------------------------------------
-    def static_aabb(self) -> tuple[np.ndarray, np.ndarray]:
-        """World-axis bounds (3,), (3,) of everything but the floor."""
+    def _body_aabb(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """World-axis bounds (3,), (3,) of one body and all its links."""
         pb = self.pb
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for link in range(-1, pb.getNumJoints(body, physicsClientId=self.client)):
+            a, b = pb.getAABB(body, link, physicsClientId=self.client)
+            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+        return lo, hi
+
+    def static_aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        """World-axis bounds (3,), (3,) of everything but the floor."""
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
         for body in self.static_bodies:
-            for link in range(-1, pb.getNumJoints(body, physicsClientId=self.client)):
-                a, b = pb.getAABB(body, link, physicsClientId=self.client)
-                lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+            a, b = self._body_aabb(body)
+            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
         if not np.isfinite(lo).all():
             raise ValueError("the scene has no obstacles to measure")
         return lo, hi
@@ -204,7 +286,7 @@ class World:
         if spec.bounds_xy_m is not None:
             (x0, y0), (x1, y1) = spec.bounds_xy_m
         elif sc.scene.map is not None and not (sc.scene.walls or sc.scene.boxes or sc.scene.models):
-            m = load_ros_map(sc.scene.map)
+            m = self.ros_map.grid()
             if abs(m.resolution_m - res) < 1e-12:
                 return m.origin_xy_m, m.shape, res
             (x0, y0) = m.origin_xy_m
@@ -216,30 +298,76 @@ class World:
         rows = int(math.ceil((y1 - y0) / res - 1e-9))
         return (float(x0), float(y0)), (rows, cols), res
 
-    def ray_cast_occupancy(self, spec: GridSpec | None = None) -> OccupancyGrid:
-        """Measure the occupancy grid of ``spec`` (default: the scenario's ``[grid]``): one
-        vertical ray per cell centre, chair masked out."""
-        pb = self.pb
+    def measure_occupancy(self, spec: GridSpec | None = None) -> OccupancyGrid:
+        """The occupancy grid of ``spec`` (default: the scenario's ``[grid]``), by its
+        ``occupancy`` method (see the module docstring), with a map's unknown cells in
+        ``meta["unknown"]`` and blocked unless the scene says ``unknown = "free"``."""
         spec = spec or self.scenario.grid
-        origin, (rows, cols), res = self.grid_frame(spec)
-        template = OccupancyGrid(np.zeros((rows, cols), bool), res, origin)
-        ij = np.stack(np.indices((rows, cols)), axis=-1).reshape(-1, 2)
-        xy = template.ij_to_xy_m(ij)
+        origin, shape, res = self.grid_frame(spec)
+        template = OccupancyGrid(np.zeros(shape, bool), res, origin)
+        method = spec.occupancy or ("conservative" if self.scenario.scene.map is not None else "centre")
+        if method == "centre":
+            occupied = self._ray_hits(template.ij_to_xy_m(np.argwhere(np.ones(shape, bool))), spec).reshape(shape)
+        else:
+            occupied = self._rasterize_boxes(template, spec) | self._sample_models(template, spec)
+        meta: dict = {"occupancy": method}
+        if self.ros_map is not None:
+            m = self.ros_map
+            unknown = downsample_any(m.unknown, m.grid(), template) & ~occupied
+            blocked = self.scenario.scene.unknown == "obstacle"
+            meta |= {"unknown": unknown, "unknown_is_obstacle": blocked}
+            if blocked:
+                occupied = occupied | unknown
+        return OccupancyGrid(occupied, res, origin, meta)
+
+    def _rasterize_boxes(self, template: OccupancyGrid, spec: GridSpec) -> np.ndarray:
+        tall = [b for b in self.boxes if b.center_m[2] + b.half_size_m[2] > spec.floor_threshold_m]
+        if not tall:
+            return np.zeros(template.shape, bool)
+        return rasterize_rectangles(
+            template,
+            np.array([b.center_m[:2] for b in tall]),
+            np.array([b.half_size_m[:2] for b in tall]),
+            np.array([b.yaw_rad for b in tall]),
+        )
+
+    def _sample_models(self, template: OccupancyGrid, spec: GridSpec) -> np.ndarray:
+        """Cells of the URDF models: rays on a k x k lattice per cell (spacing <= model_sample_m,
+        the lattice's outer rows on the cell's edges) over each model's bounding box."""
+        out = np.zeros(template.shape, bool)
+        res = template.resolution_m
+        k = max(2, math.ceil(res / spec.model_sample_m) + 1)
+        offsets = np.linspace(-0.5 * res, 0.5 * res, k)
+        lattice = np.stack(np.meshgrid(offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 2)
+        for body, _ in self.model_bodies:
+            lo, hi = self._body_aabb(body)
+            cells = rasterize_rectangles(template, [(lo[:2] + hi[:2]) / 2], [(hi[:2] - lo[:2]) / 2 + 1e-6], [0.0])
+            ij = np.argwhere(cells)
+            if len(ij) == 0:
+                continue
+            points = (template.ij_to_xy_m(ij)[:, None, :] + lattice[None, :, :]).reshape(-1, 2)
+            hit = self._ray_hits(points, spec).reshape(len(ij), len(lattice)).any(axis=1)
+            out[ij[hit, 0], ij[hit, 1]] = True
+        return out
+
+    def _ray_hits(self, xy_m: np.ndarray, spec: GridSpec) -> np.ndarray:
+        """Vertical rays at (N, 2) points, from above everything down to the floor threshold:
+        (N,) bool, True where a scene body (not the floor, never the chair) is hit."""
+        pb = self.pb
         try:
             top = float(self.static_aabb()[1][2]) + 1.0
         except ValueError:
             top = 2.0
-        floor = spec.floor_threshold_m
-        src = np.column_stack([xy, np.full(len(xy), top)])
-        dst = np.column_stack([xy, np.full(len(xy), floor)])
-        hit = np.zeros(len(xy), bool)
-        for a in range(0, len(xy), RAY_BATCH):
+        src = np.column_stack([xy_m, np.full(len(xy_m), top)])
+        dst = np.column_stack([xy_m, np.full(len(xy_m), spec.floor_threshold_m)])
+        hit = np.zeros(len(xy_m), bool)
+        for a in range(0, len(xy_m), RAY_BATCH):
             res_batch = pb.rayTestBatch(
                 src[a : a + RAY_BATCH].tolist(), dst[a : a + RAY_BATCH].tolist(),
                 numThreads=0, collisionFilterMask=SCENE_GROUP, physicsClientId=self.client,
             )  # fmt: skip
             hit[a : a + len(res_batch)] = [r[0] >= 0 and r[0] != self.plane for r in res_batch]
-        return template.with_occupied(hit.reshape(rows, cols))
+        return hit
 
     def step(self) -> None:
         self.pb.stepSimulation(physicsClientId=self.client)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hfnav.tools import bench_floorplans as floorplans
 from hfnav.tools import bench_sections as sections
 from hfnav.tools.common import InputError, seed
 from hfnav.tools.output import OutputSet, write_json
@@ -52,22 +53,28 @@ def main(args) -> int:
 
 
 SECTIONS = (
-    ("learner", "learner: the paper's experiments", "bench_learner"),
-    ("learner_scale", "learner at scale", "bench_learner_scale"),
-    ("solver", "solver", "bench_solver"),
-    ("sim", "simulation", "bench_sim"),
-    ("transfer", "transfer: return trips, rotated rooms, new places", "bench_transfer"),
-    ("profile_safety", "learned profiles on random start and goal pairs", "bench_profile_safety"),
-    ("transfer_selection", "transfer hyperparameters, chosen on the validation cases", "bench_transfer_selection"),
+    ("learner", "learner: the paper's experiments", sections.bench_learner),
+    ("learner_scale", "learner at scale", sections.bench_learner_scale),
+    ("solver", "solver", sections.bench_solver),
+    ("sim", "simulation", sections.bench_sim),
+    ("transfer", "transfer: return trips, rotated rooms, new places", sections.bench_transfer),
+    ("profile_safety", "learned profiles on random start and goal pairs", sections.bench_profile_safety),
+    (
+        "transfer_selection",
+        "transfer hyperparameters, chosen on the validation cases",
+        sections.bench_transfer_selection,
+    ),
+    ("occupancy", "occupancy: obstacles lost at coarser resolutions", floorplans.bench_occupancy),
+    ("static_pieces", "physics and rays against the number of static pieces", floorplans.bench_static_pieces),
 )
 
 
 def run_bench(quick: bool, seed: int = 0, say=print) -> dict:
     """Every section, in order; section ``k`` draws its random choices from ``default_rng([seed, k])``."""
     result = {"quick": quick, "seed": seed, "machine": sections.machine()}
-    for k, (key, title, name) in enumerate(SECTIONS):
+    for k, (key, title, section) in enumerate(SECTIONS):
         say(title)
-        result[key] = getattr(sections, name)(quick, np.random.default_rng([seed, k]), say)
+        result[key] = section(quick, np.random.default_rng([seed, k]), say)
     return result
 
 
@@ -140,6 +147,7 @@ def markdown(result: dict) -> str:
         f"| real-time factor, headless episode with logging | {s['realtime_factor']:.1f}x |",
         f"| rays per second (rayTestBatch) | {s['rays_per_second']:.0f} |",
         f"| seconds per 10,000 rays | {s['seconds_per_10k_rays']:.4f} |",
+        f"| seconds per 10,000 cells, conservative grid | {s['seconds_per_10k_cells_conservative']:.4f} |",
         f"| physics steps per second (one chair) | {s['physics_steps_per_second']:.0f} |",
         f"| controller ms per tick (median / p95) | {s['controller_ms_per_tick_median']:.3f} / {s['controller_ms_per_tick_p95']:.3f} |",
         f"| one episode's .rrd | {s['episode_rrd_bytes'] / 1e6:.2f} MB for {s['episode_sim_seconds']:.0f} s |",
@@ -154,6 +162,7 @@ def markdown(result: dict) -> str:
             f"| {r['scene']} | {r['starts']} | {r['reached']} | {r['collisions']} | {r['median_realtime_factor']:.1f}x |"
         )
     lines += transfer_markdown(result)
+    lines += floorplans.markdown(result)
     return "\n".join(lines) + "\n"
 
 

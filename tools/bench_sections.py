@@ -11,6 +11,7 @@ import platform
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -215,14 +216,18 @@ def bench_sim(quick: bool, rng: np.random.Generator, say) -> dict:
     out: dict = {}
     sc = load_scenario(SCENARIOS / "office.toml")
     with World(sc) as world:
-        world.ray_cast_occupancy()
+        centre = replace(sc.grid, occupancy="centre")  # one ray per cell: the rays' own speed
+        world.measure_occupancy(centre)
         n_rays = int(np.prod(world.grid_frame()[1]))
-        t_ray, _ = _median_time(world.ray_cast_occupancy, 5)
+        t_ray, _ = _median_time(lambda: world.measure_occupancy(centre), 5)
+        conservative = replace(sc.grid, occupancy="conservative")
+        t_grid, _ = _median_time(lambda: world.measure_occupancy(conservative), 5)
         problem = build_problem(sc, world=world)
         Chair(world.client, sc.chair, problem.start_xy_m, 0.0)
         t_steps, _ = _median_time(lambda: [world.step() for _ in range(2400)], 3)
     out["rays_per_second"] = round(n_rays / t_ray, 1)
     out["seconds_per_10k_rays"] = round(t_ray * 10_000 / n_rays, 5)
+    out["seconds_per_10k_cells_conservative"] = round(t_grid * 10_000 / n_rays, 5)
     out["physics_steps_per_second"] = round(2400 / t_steps, 1)
 
     field = solve(problem.cspace.occupied, problem.goal)

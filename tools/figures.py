@@ -25,6 +25,29 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+UNKNOWN_COLOUR = "#96aacd"  # a map's unknown cells, as in the Rerun map image
+
+
+def _draw_unknown(ax, grid, extent) -> None:
+    """Overlay a map's unknown cells (``grid.meta["unknown"]``) in their own colour."""
+    unknown = grid.meta.get("unknown")
+    if unknown is None or not np.any(unknown):
+        return
+    from matplotlib.colors import ListedColormap
+
+    ax.imshow(
+        np.where(unknown, 1.0, np.nan), origin="lower", extent=extent, cmap=ListedColormap([UNKNOWN_COLOUR]),
+        interpolation="nearest",
+    )  # fmt: skip
+    ax.plot(
+        [],
+        [],
+        "s",
+        color=UNKNOWN_COLOUR,
+        label="unknown (blocked)" if grid.meta.get("unknown_is_obstacle") else "unknown",
+    )
+
+
 def fields_figure(path, grid, panels: list[dict], *, title: str = "") -> Path:
     """Fig. 5-like: one panel per field.
 
@@ -51,6 +74,7 @@ def fields_figure(path, grid, panels: list[dict], *, title: str = "") -> Path:
             vmin=0,
             vmax=1.5,
         )
+        _draw_unknown(ax, grid, (x0, x1, y0, y1))
         d = descent_directions(f)
         ii, jj = np.mgrid[stride // 2 : rows : stride, stride // 2 : cols : stride]
         keep = f.reachable[ii, jj] & ~f.goal[ii, jj]
@@ -135,6 +159,7 @@ def drives_figure(path, panels: list[dict], *, title: str = "") -> Path:
         extent = (x0, x0 + grid.size_xy_m[0], y0, y0 + grid.size_xy_m[1])
         shade = np.where(grid.occupied, 2.0, np.where(cspace.occupied, 1.0, 0.0))
         ax.imshow(shade, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=2.4, interpolation="nearest")
+        _draw_unknown(ax, grid, extent)
         demo = panel["demo"]
         ax.plot(demo[:, 0], demo[:, 1], color="#2ca02c", lw=3.0, ls="--", label="held-out demonstration")
         for label, xy in panel["drives"].items():

@@ -1,7 +1,9 @@
 """``hfnav run``: build a scenario, learn from its demonstrations, drive the generic and the learned chair.
 
-Writes ``DIR/NAME.json``, ``DIR/NAME.rrd`` and the figures ``DIR/NAME_fields.png`` (and
-``DIR/NAME_learning.png`` when it learned), all together or none of them.
+Writes ``DIR/NAME.json``, ``DIR/NAME.rrd``, the figures ``DIR/NAME_fields.png`` (and
+``DIR/NAME_learning.png`` when it learned), and the measured grids as ROS map_server maps
+(``DIR/NAME_occupancy.yaml`` and ``DIR/NAME_cspace.yaml``, each with its ``.pgm``; unknown cells
+as 205) for RViz or Nav2, all together or none of them.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hfnav.planner.field import solve_field
+from hfnav.planner.grid import save_ros_map
 from hfnav.planner.policy import descent_directions, validity
 from hfnav.planner.profile import load_profile
 from hfnav.planner.travel import travel_frame
@@ -23,6 +26,8 @@ from hfnav.sim.world import World
 from hfnav.tools.common import InputError, Progress, check_writable_dir, memory_limit_cells, non_negative_float, seed
 from hfnav.tools.learn import add_learning_options, learn_with_progress, summary, training_demos
 from hfnav.tools.output import OutputSet, write_json
+
+GRID_LAYERS = ("occupancy", "cspace")  # the measured grid and its C-space, written as ROS maps
 
 
 def add_parser(sub, **kw) -> None:
@@ -62,6 +67,9 @@ def main(args) -> int:
     with OutputSet(force=args.force, inputs=inputs, inside=out_dir) as outputs:
         paths = {"json": out_dir / f"{name}.json", "rrd": out_dir / f"{name}.rrd"}
         paths["fields"] = out_dir / f"{name}_fields.png"
+        for layer in GRID_LAYERS:
+            paths[f"{layer}_yaml"] = out_dir / f"{name}_{layer}.yaml"
+            paths[f"{layer}_pgm"] = out_dir / f"{name}_{layer}.pgm"
         if learns:
             paths["learning"] = out_dir / f"{name}_learning.png"
         tmp = {key: outputs.add(path) for key, path in paths.items()}
@@ -125,6 +133,8 @@ def main(args) -> int:
             for (label, f), ep in zip(fields.items(), episodes, strict=True)
         ]
         fields_figure(tmp["fields"], problem.cspace, panels, title=name)
+        for layer, grid in zip(GRID_LAYERS, (problem.grid, problem.cspace), strict=True):
+            save_ros_map(grid, tmp[f"{layer}_yaml"], tmp[f"{layer}_pgm"], image_name=paths[f"{layer}_pgm"].name)
         if learned is not None:
             learning_figure(tmp["learning"], {name: learned.curve}, title=f"{name}: learning")
         report = {

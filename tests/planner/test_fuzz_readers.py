@@ -28,6 +28,9 @@ from hfnav.planner.transfer import FeatureModel
 from hfnav.planner.travel import TravelCells, TravelModel, TravelSpec
 from tests.conftest import SCENARIOS, mutated_bytes, one_line_error_naming_a_file
 
+# About 8 s each: in `make test` (and CI), not in the quick developer loop of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 # -- map images and ROS maps ---------------------------------------------------------------------
 
 SHAPES = st.tuples(st.integers(1, 24), st.integers(1, 24))

@@ -23,6 +23,9 @@ from hfnav.sim.scenario import NAME_PATTERN, load_scenario
 from hfnav.sim.transform import dump_toml
 from tests.conftest import SCENARIOS, mutated_bytes, one_line_error_naming_a_file
 
+# About 8 s each: in `make test` (and CI), not in the quick developer loop of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 # A grid-only scenario with cell demonstrations, a scene of walls with CSV demonstrations, one with
 # pybullet_data models, one on a ROS map, and one that takes its scene from another file.
 BASES = ("paper_wall", "office", "lounge", "sandbox", "office_return")
@@ -50,11 +53,11 @@ SCALARS = st.one_of(
         [10**400, "", ".", "..", "../x", "/tmp", "a\x00b", "n" * 300, "demos/office_keep_right.csv", "train"]
     ),
 )
-VALUES = st.recursive(
-    SCALARS,
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(KNOWN_KEYS), inner, max_size=3),
-    max_leaves=8,
-)
+def _containers(inner):
+    return st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(KNOWN_KEYS), inner, max_size=3)
+
+
+VALUES = st.recursive(SCALARS, _containers, max_leaves=8)
 
 
 def _slots(doc, path=()):

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -34,11 +36,11 @@ def test_extruded_ros_map_ray_casts_back_to_the_same_grid(tmp_path, rng):
     grid = OccupancyGrid(occ, 0.05, (-2.0, 1.0))
     sc = _map_scenario(tmp_path, grid)
     with World(sc) as world:
-        measured = world.ray_cast_occupancy()
+        measured = world.measure_occupancy()
         # The chair is masked out of the rays: spawning it changes nothing.
         free = np.argwhere(~occ)[len(np.argwhere(~occ)) // 2]
         Chair(world.client, sc.chair, grid.ij_to_xy_m(free), 0.0)
-        with_chair = world.ray_cast_occupancy()
+        with_chair = world.measure_occupancy()
     assert measured.shape == grid.shape and measured.origin_xy_m == grid.origin_xy_m
     iou = (measured.occupied & occ).sum() / (measured.occupied | occ).sum()
     assert iou >= 0.99
@@ -48,7 +50,7 @@ def test_extruded_ros_map_ray_casts_back_to_the_same_grid(tmp_path, rng):
 def test_scene_occupancy_sees_walls_boxes_and_models():
     sc = load_scenario(SCENARIOS / "lounge.toml")
     with World(sc) as world:
-        grid = world.ray_cast_occupancy()
+        grid = world.measure_occupancy()
     table = grid.xy_m_to_ij(np.array([3.6, 3.4]))  # pybullet_data table top
     crate = grid.xy_m_to_ij(np.array([1.0, 6.2]))
     wall = grid.xy_m_to_ij(np.array([4.5, 0.0]))
@@ -97,3 +99,100 @@ goal_xy_m = [4.5, 1.5]
     sc = load_scenario(tmp_path / "s.toml")
     with pytest.raises(TaskError, match="unreachable"):
         build_problem(sc)
+
+
+def _slam_map(rng, shape=(90, 120), resolution_m=0.05) -> OccupancyGrid:
+    """Walls one or two cells thick, ragged, with specks and unknown-free interiors."""
+    occ = np.zeros(shape, bool)
+    occ[:2], occ[-2:], occ[:, :2], occ[:, -2:] = True, True, True, True
+    occ[40:42, 10:70] = True
+    occ[rng.random(shape) < 0.01] = True
+    return OccupancyGrid(occ, resolution_m, (-1.37, 0.52))
+
+
+@pytest.mark.parametrize("factor", [1, 2, 3])
+def test_measured_grid_contains_the_conservative_downsample_of_the_map(tmp_path, rng, factor):
+    from hfnav.planner.raster import downsample_any
+
+    source = _slam_map(rng)
+    sc = _map_scenario(tmp_path, source)
+    spec = replace(sc.grid, resolution_m=source.resolution_m * factor)
+    with World(sc) as world:
+        measured = world.measure_occupancy(spec)
+        centre = world.measure_occupancy(replace(spec, occupancy="centre"))
+    template = OccupancyGrid(np.zeros(measured.shape, bool), measured.resolution_m, measured.origin_xy_m)
+    expected = downsample_any(source.occupied, source, template)
+    np.testing.assert_array_equal(measured.occupied, expected)
+    if factor == 3:  # the old centre rays lose obstacle cells once the grid is coarser
+        assert (expected & ~centre.occupied).sum() > 0.2 * expected.sum()
+
+
+def test_thin_walls_and_posts_are_never_lost(tmp_path, rng):
+    """1 cm walls at 0, 17 and 45 degrees and 5 cm posts off the cell centres: every point the
+    physics reports as obstacle (dense rays 1 cm apart) lies in a marked cell."""
+    walls = "".join(
+        f"[[scene.walls]]\nfrom_xy_m = [{x0}, {y0}]\nto_xy_m = [{x0 + 3 * np.cos(np.radians(a)):.4f}, "
+        f"{y0 + 3 * np.sin(np.radians(a)):.4f}]\nthickness_m = 0.01\n"
+        for a, (x0, y0) in zip((0, 17, 45), ((0.23, 0.31), (0.52, 1.13), (4.07, 0.21)), strict=True)
+    )
+    posts = "".join(
+        f"[[scene.boxes]]\ncenter_xy_m = [{x:.4f}, {y:.4f}]\nsize_m = [0.05, 0.05, 0.9]\nyaw_rad = {t:.3f}\n"
+        for x, y, t in zip(rng.uniform(0.5, 6.5, 12), rng.uniform(2.5, 3.5, 12), rng.uniform(0, 1.5, 12), strict=True)
+    )
+    (tmp_path / "s.toml").write_text(
+        f'name = "thin"\n{walls}{posts}[grid]\nresolution_m = 0.1\nbounds_xy_m = [[0, 0], [7.5, 4.5]]\n'
+        'occupancy = "conservative"\n'
+    )
+    sc = load_scenario(tmp_path / "s.toml")
+    with World(sc) as world:
+        grid = world.measure_occupancy()
+        xs, ys = np.meshgrid(np.arange(0.005, 7.5, 0.01), np.arange(0.005, 4.5, 0.01))
+        points = np.column_stack([xs.ravel(), ys.ravel()])
+        hit = world._ray_hits(points, sc.grid)
+        centre = world.measure_occupancy(replace(sc.grid, occupancy="centre"))
+    ij = grid.xy_m_to_ij(points[hit])
+    assert hit.sum() > 1000
+    assert grid.occupied[ij[:, 0], ij[:, 1]].all()
+    assert (grid.occupied & ~centre.occupied).sum() > 50  # what the centre rays lost
+
+
+def test_static_pieces_are_joined_into_few_bodies_that_still_collide(tmp_path, rng):
+    occ = np.zeros((200, 200), bool)
+    occ[2:-2:2, 2:-2:2] = rng.random((98, 98)) < 0.6  # isolated specks: one piece each
+    occ[:, :3] = True
+    grid = OccupancyGrid(occ, 0.05, (0.0, 0.0))
+    sc = _map_scenario(tmp_path, grid)
+    with World(sc) as world:
+        assert len(world.boxes) > 4096
+        assert len(world.static_bodies) == 2
+        measured = world.measure_occupancy(replace(sc.grid, occupancy="centre"))
+        np.testing.assert_array_equal(measured.occupied, occ)
+        # A chair placed across the thick wall touches it.
+        chair = Chair(world.client, sc.chair, np.array([0.2, 5.0]), 0.0)
+        for _ in range(5):
+            world.step()
+        assert world.contacts(chair.body)
+
+
+def test_unknown_cells_are_blocked_for_planning_but_are_not_walls(tmp_path):
+    from PIL import Image
+
+    pixels = np.full((40, 50), 254, np.uint8)
+    pixels[0, :] = pixels[-1, :] = pixels[:, 0] = pixels[:, -1] = 0
+    pixels[10:20, 30:40] = 205  # unknown
+    Image.fromarray(pixels).save(tmp_path / "m.pgm")
+    (tmp_path / "m.yaml").write_text(
+        "image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    base = 'name = "u"\n[scene]\nmap = "m.yaml"\n{}[grid]\nresolution_m = 0.1\n'
+    unknown = np.zeros((40, 50), bool)
+    unknown[20:30, 30:40] = True  # image rows run top down
+    for line, blocked in (("", True), ('unknown = "free"\n', False)):
+        (tmp_path / "s.toml").write_text(base.format(line))
+        sc = load_scenario(tmp_path / "s.toml")
+        with World(sc) as world:
+            grid = world.measure_occupancy()
+            rays = world._ray_hits(grid.ij_to_xy_m(np.argwhere(unknown)), sc.grid)
+        np.testing.assert_array_equal(grid.meta["unknown"], unknown)
+        assert grid.occupied[unknown].all() == blocked and grid.occupied[unknown].any() == blocked
+        assert not rays.any()  # no wall stands in unknown space

@@ -70,8 +70,7 @@ def test_bench_sections_draw_from_the_seed(monkeypatch):
 
         return section
 
-    for _, _, name in bench.SECTIONS:
-        monkeypatch.setattr(bench.sections, name, record(name))
+    monkeypatch.setattr(bench, "SECTIONS", tuple((key, title, record(key)) for key, title, _ in bench.SECTIONS))
     for s in (0, 0, 1):
         bench.run_bench(True, s, say=lambda _: None)
     assert len(seen) == len(bench.SECTIONS)

@@ -1,0 +1,131 @@
+"""Conservative rasterisation: every cell that any obstacle touches is marked, at any resolution.
+
+A grid cell is the closed square of side ``resolution_m`` about its centre. An oriented
+rectangle (a wall, a box, a merged run of map cells) and a cell are two convex polygons, so they
+overlap exactly when no edge normal of either separates them (the separating axis theorem). The
+test is run on the four normals for every cell in the rectangle's bounding box, vectorised, so
+walls at any angle and posts far thinner than a cell are never lost, unlike a ray through each
+cell's centre, which misses anything that does not cover a centre.
+
+Overlaps thinner than ``touch_tol_m`` do not count, so a rectangle whose side lies on a cell
+boundary (a map extruded at its own resolution) does not spill into the neighbouring cells.
+
+:func:`downsample_any` is the matching conservative resampling of one grid onto another frame:
+a target cell is marked if any source cell marked overlaps it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hfnav.planner.grid import OccupancyGrid
+
+__all__ = ["TOUCH_TOL_M", "downsample_any", "rasterize_rectangles"]
+
+TOUCH_TOL_M = 1e-7
+
+
+def rasterize_rectangles(
+    template: OccupancyGrid,
+    center_xy_m: np.ndarray,
+    half_size_xy_m: np.ndarray,
+    yaw_rad: np.ndarray,
+    *,
+    touch_tol_m: float = TOUCH_TOL_M,
+) -> np.ndarray:
+    """Cells of ``template``'s frame that any of the oriented rectangles overlaps.
+
+    Parameters
+    ----------
+    template : OccupancyGrid
+        Gives the frame (origin, resolution, shape); its occupancy is not used.
+    center_xy_m : (N, 2) array
+        Rectangle centres, world metres.
+    half_size_xy_m : (N, 2) array
+        Half extents along the rectangle's own x and y axes, metres (> 0).
+    yaw_rad : (N,) array
+        Rotation of each rectangle's x axis from the world x axis, radians.
+    touch_tol_m : float, keyword-only
+        Overlaps thinner than this do not count.
+
+    Returns
+    -------
+    (rows, cols) bool array, row 0 at the bottom (the grid's axis order).
+    """
+    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
+    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
+    yaws = np.asarray(yaw_rad, float).reshape(-1)
+    if not (len(centres) == len(halves) == len(yaws)):
+        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    if not (np.isfinite(centres).all() and np.isfinite(halves).all() and np.isfinite(yaws).all()):
+        raise ValueError("rectangles need finite centres, sizes and angles")
+    if (halves <= 0).any():
+        raise ValueError("rectangles need positive half sizes")
+    cos, sin = np.abs(np.cos(yaws)), np.abs(np.sin(yaws))
+    # Half extents of each rectangle's world-axis bounding box.
+    box = np.column_stack([halves[:, 0] * cos + halves[:, 1] * sin, halves[:, 0] * sin + halves[:, 1] * cos])
+    aligned = (cos < 1e-12) | (sin < 1e-12)
+    out = _rasterize_axis_aligned(template, centres[aligned], box[aligned], touch_tol_m)
+    res = template.resolution_m
+    ox, oy = template.origin_xy_m
+    rows, cols = template.shape
+    r = 0.5 * res
+    for (cx, cy), (hx, hy), (ex, ey), yaw in zip(
+        centres[~aligned], halves[~aligned], box[~aligned], yaws[~aligned], strict=True
+    ):
+        ranges = _cell_ranges(template, np.array([[cx, cy]]), np.array([[ex, ey]]), touch_tol_m)
+        c0, c1, r0, r1 = (int(v[0]) for v in ranges)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        c, s = math.cos(yaw), math.sin(yaw)
+        reach = r * (abs(c) + abs(s))  # the cell square's half extent along a rotated axis
+        dx = (ox + (np.arange(c0, c1) + 0.5) * res - cx)[None, :]
+        dy = (oy + (np.arange(r0, r1) + 0.5) * res - cy)[:, None]
+        hit = (np.abs(dx) < r + ex - touch_tol_m) & (np.abs(dy) < r + ey - touch_tol_m)
+        hit &= np.abs(dx * c + dy * s) < hx + reach - touch_tol_m
+        hit &= np.abs(-dx * s + dy * c) < hy + reach - touch_tol_m
+        out[r0:r1, c0:c1] |= hit
+    return out
+
+
+def downsample_any(source: np.ndarray, source_grid: OccupancyGrid, template: OccupancyGrid) -> np.ndarray:
+    """Resample a (rows, cols) bool mask of ``source_grid``'s frame onto ``template``'s frame:
+    a target cell is True if any True source cell overlaps it (by more than :data:`TOUCH_TOL_M`).
+
+    Any resolutions and origins. Returns a (rows, cols) bool array in ``template``'s frame.
+    """
+    source = np.asarray(source, bool)
+    if source.shape != source_grid.shape:
+        raise ValueError(f"mask shape {source.shape} is not the source grid's {source_grid.shape}")
+    ij = np.argwhere(source)
+    halves = np.full((len(ij), 2), 0.5 * source_grid.resolution_m)
+    return _rasterize_axis_aligned(template, source_grid.ij_to_xy_m(ij).reshape(-1, 2), halves, TOUCH_TOL_M)
+
+
+def _cell_ranges(template: OccupancyGrid, centres: np.ndarray, halves: np.ndarray, tol_m: float):
+    """Half-open column and row ranges (c0, c1, r0, r1), each (N,), of the cells that the
+    axis-aligned rectangles overlap by more than ``tol_m``, clipped to the grid."""
+    res = template.resolution_m
+    ox, oy = template.origin_xy_m
+    rows, cols = template.shape
+    tol = tol_m / res
+    c0 = np.clip(np.floor((centres[:, 0] - halves[:, 0] - ox) / res + tol), 0, cols).astype(int)
+    c1 = np.clip(np.ceil((centres[:, 0] + halves[:, 0] - ox) / res - tol), 0, cols).astype(int)
+    r0 = np.clip(np.floor((centres[:, 1] - halves[:, 1] - oy) / res + tol), 0, rows).astype(int)
+    r1 = np.clip(np.ceil((centres[:, 1] + halves[:, 1] - oy) / res - tol), 0, rows).astype(int)
+    return c0, c1, r0, r1
+
+
+def _rasterize_axis_aligned(template: OccupancyGrid, centres: np.ndarray, halves: np.ndarray, tol_m: float):
+    """Many axis-aligned rectangles at once, through one difference array over their ranges."""
+    rows, cols = template.shape
+    c0, c1, r0, r1 = _cell_ranges(template, centres.reshape(-1, 2), halves.reshape(-1, 2), tol_m)
+    ok = (c1 > c0) & (r1 > r0)
+    diff = np.zeros((rows + 1, cols + 1), np.int64)
+    np.add.at(diff, (r0[ok], c0[ok]), 1)
+    np.add.at(diff, (r0[ok], c1[ok]), -1)
+    np.add.at(diff, (r1[ok], c0[ok]), -1)
+    np.add.at(diff, (r1[ok], c1[ok]), 1)
+    return np.cumsum(np.cumsum(diff, axis=0), axis=1)[:rows, :cols] > 0
