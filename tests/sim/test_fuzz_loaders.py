@@ -53,6 +53,8 @@ SCALARS = st.one_of(
         [10**400, "", ".", "..", "../x", "/tmp", "a\x00b", "n" * 300, "demos/office_keep_right.csv", "train"]
     ),
 )
+
+
 def _containers(inner):
     return st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(KNOWN_KEYS), inner, max_size=3)
 
