@@ -176,7 +176,9 @@ class OccupancyGrid:
             raise ValueError(f"shape {occupied.shape} differs from the grid's {self.shape}")
         return OccupancyGrid(occupied, self.resolution_m, self.origin_xy_m, dict(self.meta))
 
-    def inflate(self, radius_m: float, *, border_is_obstacle: bool = True) -> OccupancyGrid:
+    def inflate(
+        self, radius_m: float, *, border_is_obstacle: bool = True, distance_m: np.ndarray | None = None
+    ) -> OccupancyGrid:
         """C-space inflation: mark every cell whose centre lies within ``radius_m`` of an obstacle.
 
         Distances are Euclidean, from a distance transform, measured between cell centres and
@@ -189,12 +191,19 @@ class OccupancyGrid:
             Inflation radius in metres, >= 0.
         border_is_obstacle : bool
             Treat everything off the grid as an obstacle (the planner does).
+        distance_m : (rows, cols) float array, optional
+            Metres from each cell centre to the obstacles, measured from their geometry (see
+            ``hfnav.sim.world.World.obstacle_distance_m``), instead of from the occupied cells'
+            squares. The occupied cells stay occupied either way.
         """
         if not (math.isfinite(radius_m) and radius_m >= 0):
             raise ValueError(f"radius_m must be finite and >= 0, got {radius_m}")
         if radius_m == 0:
             return self
-        distance_m = self.obstacle_distance_m(border_is_obstacle=border_is_obstacle)
+        if distance_m is None:
+            distance_m = self.obstacle_distance_m(border_is_obstacle=border_is_obstacle)
+        elif np.shape(distance_m) != self.shape:
+            raise ValueError(f"distance_m has shape {np.shape(distance_m)}, the grid {self.shape}")
         return self.with_occupied(self.occupied | (distance_m <= radius_m))
 
     def obstacle_distance_m(self, *, border_is_obstacle: bool = True) -> np.ndarray:

@@ -11,7 +11,9 @@ Overlaps thinner than ``touch_tol_m`` do not count, so a rectangle whose side li
 boundary (a map extruded at its own resolution) does not spill into the neighbouring cells.
 
 :func:`downsample_any` is the matching conservative resampling of one grid onto another frame:
-a target cell is marked if any source cell marked overlaps it.
+a target cell is marked if any source cell marked overlaps it. :func:`rectangle_distance_m` gives
+the exact distance from every cell centre to the rectangles, so that a C-space inflated from the
+geometry is not thickened by the cells' own extent.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid
 
-__all__ = ["TOUCH_TOL_M", "downsample_any", "rasterize_rectangles"]
+__all__ = ["TOUCH_TOL_M", "downsample_any", "rasterize_rectangles", "rectangle_distance_m"]
 
 TOUCH_TOL_M = 1e-7
 
@@ -87,6 +89,50 @@ def rasterize_rectangles(
         hit &= np.abs(dx * c + dy * s) < hx + reach - touch_tol_m
         hit &= np.abs(-dx * s + dy * c) < hy + reach - touch_tol_m
         out[r0:r1, c0:c1] |= hit
+    return out
+
+
+def rectangle_distance_m(
+    template: OccupancyGrid,
+    center_xy_m: np.ndarray,
+    half_size_xy_m: np.ndarray,
+    yaw_rad: np.ndarray,
+    *,
+    max_distance_m: float,
+) -> np.ndarray:
+    """Euclidean distance from each cell centre to the nearest oriented rectangle (0 inside).
+
+    Parameters as :func:`rasterize_rectangles`; ``max_distance_m`` (keyword-only, >= 0) bounds
+    the work: cells farther than it from every rectangle get ``inf``.
+
+    Returns
+    -------
+    (rows, cols) float array of metres, row 0 at the bottom.
+    """
+    if not (math.isfinite(max_distance_m) and max_distance_m >= 0):
+        raise ValueError(f"max_distance_m must be finite and >= 0, got {max_distance_m}")
+    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
+    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
+    yaws = np.asarray(yaw_rad, float).reshape(-1)
+    if not (len(centres) == len(halves) == len(yaws)):
+        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    out = np.full(template.shape, np.inf)
+    if len(centres) == 0:
+        return out
+    res = template.resolution_m
+    ox, oy = template.origin_xy_m
+    cos, sin = np.cos(yaws), np.sin(yaws)
+    reach = np.column_stack([halves[:, 0] * np.abs(cos) + halves[:, 1] * np.abs(sin),
+                             halves[:, 0] * np.abs(sin) + halves[:, 1] * np.abs(cos)]) + max_distance_m  # fmt: skip
+    c0, c1, r0, r1 = _cell_ranges(template, centres, reach + 0.5 * res, 0.0)
+    for k in np.flatnonzero((c1 > c0) & (r1 > r0)):
+        dx = (ox + (np.arange(c0[k], c1[k]) + 0.5) * res - centres[k, 0])[None, :]
+        dy = (oy + (np.arange(r0[k], r1[k]) + 0.5) * res - centres[k, 1])[:, None]
+        along = np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0)
+        across = np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0)
+        d = np.hypot(along, across)
+        block = out[r0[k] : r1[k], c0[k] : c1[k]]
+        np.minimum(block, np.where(d <= max_distance_m, d, np.inf), out=block)
     return out
 
 

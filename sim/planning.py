@@ -115,8 +115,10 @@ def _check_size(shape, resolution_m: float, max_cells: int | None, where) -> Non
         )
 
 
-def _measure(world, scenario: Scenario, max_cells: int | None) -> OccupancyGrid:
-    """Measure the scenario's grid, refusing one too large to solve or with nothing measured."""
+def _measure(world, scenario: Scenario, max_cells: int | None, inflation_m: float):
+    """Measure the scenario's grid, refusing one too large to solve or with nothing measured.
+    Returns the grid and, for a conservative grid, the distance (rows, cols) from each cell
+    centre to the obstacles' geometry (None otherwise) to inflate it by."""
     _, shape, res = world.grid_frame(scenario.grid)
     _check_size(shape, res, max_cells, scenario.path)
     grid = world.measure_occupancy(scenario.grid)
@@ -126,7 +128,10 @@ def _measure(world, scenario: Scenario, max_cells: int | None) -> OccupancyGrid:
             f"{scenario.path}: no obstacle was measured: [grid] floor_threshold_m = "
             f"{scenario.grid.floor_threshold_m:g} m is above every obstacle (the tallest reaches {top:.2f} m)"
         )
-    return grid
+    distance = None
+    if grid.meta.get("occupancy") == "conservative" and inflation_m > 0:
+        distance = world.obstacle_distance_m(grid, scenario.grid, max_distance_m=inflation_m + res)
+    return grid, distance
 
 
 def build_problem(
@@ -162,6 +167,7 @@ def build_problem(
     inflation = inflation_radius_m(scenario) if inflate_m is None else float(inflate_m)
     if not (np.isfinite(inflation) and inflation >= 0):
         raise TaskError(f"{where}: the inflation radius must be >= 0 metres, got {inflation}")
+    distance = None
     if scenario.grid_only:
         grid, goal = scenario.cell_grid()
         _check_size(grid.shape, grid.resolution_m, max_cells, where)
@@ -170,11 +176,11 @@ def build_problem(
             from hfnav.sim.world import World
 
             with World(scenario) as w:
-                grid = _measure(w, scenario, max_cells)
+                grid, distance = _measure(w, scenario, max_cells, inflation)
         else:
-            grid = _measure(world, scenario, max_cells)
+            grid, distance = _measure(world, scenario, max_cells, inflation)
         goal = np.zeros(grid.shape, bool)
-    cspace = grid.inflate(inflation)
+    cspace = grid.inflate(inflation, distance_m=distance)
     for k, gxy in enumerate(scenario.task.goal_xy_m):
         ij = grid.xy_m_to_ij(np.asarray(gxy))
         label = f"goal {k + 1} ({gxy[0]:.2f}, {gxy[1]:.2f}) m"

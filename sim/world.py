@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid, RosMap, read_ros_map
-from hfnav.planner.raster import downsample_any, rasterize_rectangles
+from hfnav.planner.raster import downsample_any, rasterize_rectangles, rectangle_distance_m
 from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP, SCENE_MASK
 from hfnav.sim.scenario import GridSpec, Scenario, ScenarioError
 
@@ -320,16 +320,35 @@ class World:
                 occupied = occupied | unknown
         return OccupancyGrid(occupied, res, origin, meta)
 
-    def _rasterize_boxes(self, template: OccupancyGrid, spec: GridSpec) -> np.ndarray:
+    def obstacle_distance_m(self, grid: OccupancyGrid, spec: GridSpec | None = None, *, max_distance_m: float):
+        """Metres from each cell centre of a conservative ``grid`` (from :meth:`measure_occupancy`)
+        to the obstacles, measured from their geometry: exactly to the boxes, to the squares of
+        the other occupied cells (URDF models, blocked unknown space), and to the grid's edge.
+        Beyond ``max_distance_m`` from all of them, a cell may get ``inf``. (rows, cols) float.
+        """
+        spec = spec or self.scenario.grid
+        rows, cols = grid.shape
+        i, j = np.indices(grid.shape)
+        edge = (np.minimum(np.minimum(i, rows - 1 - i), np.minimum(j, cols - 1 - j)) + 0.5) * grid.resolution_m
+        boxes = self._tall_boxes(spec)
+        distance = np.minimum(edge, rectangle_distance_m(grid, *boxes, max_distance_m=max_distance_m))
+        others = grid.occupied & ~rasterize_rectangles(grid, *boxes)
+        if others.any():
+            distance = np.minimum(distance, grid.with_occupied(others).obstacle_distance_m(border_is_obstacle=False))
+        return np.where(grid.occupied, 0.0, distance)
+
+    def _tall_boxes(self, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (N, 2), half sizes (N, 2) and yaws (N,) of the boxes reaching above the floor
+        threshold (the ones a vertical ray would hit)."""
         tall = [b for b in self.boxes if b.center_m[2] + b.half_size_m[2] > spec.floor_threshold_m]
-        if not tall:
-            return np.zeros(template.shape, bool)
-        return rasterize_rectangles(
-            template,
-            np.array([b.center_m[:2] for b in tall]),
-            np.array([b.half_size_m[:2] for b in tall]),
-            np.array([b.yaw_rad for b in tall]),
+        return (
+            np.array([b.center_m[:2] for b in tall]).reshape(-1, 2),
+            np.array([b.half_size_m[:2] for b in tall]).reshape(-1, 2),
+            np.array([b.yaw_rad for b in tall]).reshape(-1),
         )
+
+    def _rasterize_boxes(self, template: OccupancyGrid, spec: GridSpec) -> np.ndarray:
+        return rasterize_rectangles(template, *self._tall_boxes(spec))
 
     def _sample_models(self, template: OccupancyGrid, spec: GridSpec) -> np.ndarray:
         """Cells of the URDF models: rays on a k x k lattice per cell (spacing <= model_sample_m,

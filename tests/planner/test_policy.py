@@ -25,6 +25,7 @@ def _assert_path_ok(f, res):
         assert f.reachable[ij[:, 0], ij[:, 1]].all(), "path crosses a blocked cell"
 
 
+@pytest.mark.slow  # 200 random problems: in make test
 def test_property_valid_fraction_is_one_and_paths_reach_goals(rng):
     """200 random maps, goals and parameters |t| <= 6."""
     for case in range(200):

@@ -104,6 +104,7 @@ def test_malformed_profiles_are_refused_with_one_message(tmp_path, change, needl
         load_profile(path)
 
 
+@pytest.mark.slow
 def test_a_huge_member_is_refused_from_its_header_before_it_is_read(tmp_path):
     # 9000 x 9000 x 3 zeros compress to a few MB; reading them would take 1.9 GB.
     path = tmp_path / "bomb.npz"

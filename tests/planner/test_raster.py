@@ -122,3 +122,53 @@ def test_bad_rectangles_are_refused():
         rasterize_rectangles(template, [(0.0, 0.0)], [(0.0, 0.1)], [0.0])
     with pytest.raises(ValueError, match="one row"):
         rasterize_rectangles(template, [(0.0, 0.0)], [(0.1, 0.1)], [0.0, 1.0])
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    return np.hypot(*(p - (a + t[:, None] * ab)).T)
+
+
+def test_rectangle_distance_is_the_exact_euclidean_distance(rng):
+    from matplotlib.path import Path as PolygonPath
+
+    template = OccupancyGrid(np.zeros((30, 36), bool), 0.1, (-0.3, 0.2))
+    centres = template.ij_to_xy_m(np.argwhere(np.ones(template.shape, bool)))
+    for _ in range(20):
+        centre = rng.uniform([0.5, 0.8], [2.8, 2.6])
+        half = rng.uniform(0.005, 0.5, 2)
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        d = rectangle_distance_from_raster(template, centre, half, yaw)
+        c, s = math.cos(yaw), math.sin(yaw)
+        signs = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+        corners = np.array(
+            [centre + [c * a * half[0] - s * b * half[1], s * a * half[0] + c * b * half[1]] for a, b in signs]
+        )
+        edges = np.min([_segment_distance(centres, corners[k], corners[(k + 1) % 4]) for k in range(4)], axis=0)
+        inside = PolygonPath(corners).contains_points(centres)
+        expected = np.where(inside, 0.0, edges).reshape(template.shape)
+        near = expected <= 0.6
+        np.testing.assert_allclose(d[near], expected[near], atol=1e-12)
+        assert np.isinf(d[expected > 0.6 + 1e-9]).all()
+
+
+def rectangle_distance_from_raster(template, centre, half, yaw):
+    from hfnav.planner.raster import rectangle_distance_m
+
+    return rectangle_distance_m(template, [centre], [half], [yaw], max_distance_m=0.6)
+
+
+def test_inflating_by_geometry_distance_is_never_thicker_than_by_cell_squares(rng):
+    from hfnav.planner.raster import rectangle_distance_m
+
+    template = OccupancyGrid(np.zeros((40, 40), bool), 0.1, (0.0, 0.0))
+    centres, halves, yaws = rng.uniform(0.5, 3.5, (6, 2)), rng.uniform(0.01, 0.3, (6, 2)), rng.uniform(0, 3, 6)
+    grid = template.with_occupied(rasterize_rectangles(template, centres, halves, yaws))
+    distance = rectangle_distance_m(template, centres, halves, yaws, max_distance_m=0.5)
+    by_geometry = grid.inflate(0.38, border_is_obstacle=False, distance_m=distance)
+    by_squares = grid.inflate(0.38, border_is_obstacle=False)
+    assert (by_geometry.occupied <= by_squares.occupied).all()
+    assert (grid.occupied <= by_geometry.occupied).all()
+    with pytest.raises(ValueError, match="shape"):
+        grid.inflate(0.38, distance_m=distance[:-1])

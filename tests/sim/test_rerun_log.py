@@ -82,6 +82,7 @@ def test_run_recording_has_map_fields_paths_world_control_and_learning(tmp_path)
     assert "TimePanel" in listing or "time_panel" in listing.lower()
 
 
+@pytest.mark.slow
 def test_learn_and_teleop_recordings(tmp_path):
     hfnav(
         "learn",

@@ -57,6 +57,7 @@ def test_scene_occupancy_sees_walls_boxes_and_models():
     open_floor = grid.xy_m_to_ij(np.array([5.5, 2.5]))
     assert grid.occupied[tuple(table)] and grid.occupied[tuple(crate)] and grid.occupied[tuple(wall)]
     assert not grid.occupied[tuple(open_floor)]
+    assert grid.meta["occupancy"] == "centre"  # the default for a scene without a map
 
 
 def test_bad_tasks_are_reported(tmp_path):
@@ -127,6 +128,7 @@ def test_measured_grid_contains_the_conservative_downsample_of_the_map(tmp_path,
         assert (expected & ~centre.occupied).sum() > 0.2 * expected.sum()
 
 
+@pytest.mark.slow
 def test_thin_walls_and_posts_are_never_lost(tmp_path, rng):
     """1 cm walls at 0, 17 and 45 degrees and 5 cm posts off the cell centres: every point the
     physics reports as obstacle (dense rays 1 cm apart) lies in a marked cell."""
@@ -194,5 +196,26 @@ def test_unknown_cells_are_blocked_for_planning_but_are_not_walls(tmp_path):
             grid = world.measure_occupancy()
             rays = world._ray_hits(grid.ij_to_xy_m(np.argwhere(unknown)), sc.grid)
         np.testing.assert_array_equal(grid.meta["unknown"], unknown)
+        assert grid.meta["occupancy"] == "conservative"  # the default for a map
         assert grid.occupied[unknown].all() == blocked and grid.occupied[unknown].any() == blocked
         assert not rays.any()  # no wall stands in unknown space
+
+
+def test_a_conservative_grid_is_inflated_from_the_geometry_not_its_cells(tmp_path):
+    """A wall 8 cm thick between y = 1.96 and 2.04 m: its cells reach y = 2.1, but the C-space
+    (radius 0.38 m) ends 0.38 m from the wall itself."""
+    (tmp_path / "s.toml").write_text(
+        'name = "w"\n[[scene.walls]]\nfrom_xy_m = [0.5, 2.0]\nto_xy_m = [5.5, 2.0]\nthickness_m = 0.08\n'
+        '[grid]\nresolution_m = 0.1\nbounds_xy_m = [[0, 0], [6, 4]]\ninflate_m = 0.38\noccupancy = "conservative"\n'
+        "[task]\ngoal_xy_m = [3.05, 3.05]\n"
+    )
+    sc = load_scenario(tmp_path / "s.toml")
+    problem = build_problem(sc)
+    column = problem.grid.xy_m_to_ij(np.array([3.05, 0.0]))[1]
+    rows_y = {round(y, 2): problem.grid.xy_m_to_ij(np.array([3.05, y]))[0] for y in (2.35, 2.45, 1.55, 1.65)}
+    assert problem.grid.occupied[rows_y[2.35] - 3, column]  # y = 2.05: a cell the wall touches
+    assert problem.cspace.occupied[rows_y[2.35], column]  # 0.31 m from the wall
+    assert not problem.cspace.occupied[rows_y[2.45], column]  # 0.41 m: free, though 0.35 m from its cells
+    assert problem.cspace.occupied[rows_y[1.65], column] and not problem.cspace.occupied[rows_y[1.55], column]
+    squares = problem.grid.inflate(0.38)
+    assert squares.occupied[rows_y[2.45], column]  # the old inflation from the cells' squares
