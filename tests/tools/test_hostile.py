@@ -118,6 +118,11 @@ def tiny(**replace) -> str:
     return text
 
 
+def with_profile(make):
+    """A case running the tiny scenario with the profile ``make(tmp)`` writes."""
+    return lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", make(t)]
+
+
 def run_with(text: str, name: str = "s.toml"):
     """A case that runs the scenario ``text``, saved as ``name``, into ``<tmp>/out``."""
     return lambda t: ["run", scenario(t, text, name), "--out", t / "out"]
@@ -335,56 +340,35 @@ CASES = [
     # -- profiles ---------------------------------------------------------------------------
     (
         "empty npz",
-        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _npz_empty(t)],
+        with_profile(lambda t: _npz_empty(t)),
         ["not an hfnav profile"],
     ),
     (
         "0-d grid shape",
-        lambda t: [
-            "run",
-            t / "tiny.toml",
-            "--out",
-            t / "out",
-            "--profile",
-            _profile_npz(t, "s.npz", grid_shape=np.array(5)),
-        ],
+        with_profile(lambda t: _profile_npz(t, "s.npz", grid_shape=np.array(5))),
         ["grid_shape"],
     ),
     (
         "params of 1e300",
-        lambda t: [
-            "run",
-            t / "tiny.toml",
-            "--out",
-            t / "out",
-            "--profile",
-            _profile_npz(t, "h.npz", data_params=np.full((3, 6, 10), 1e300)),
-        ],
+        with_profile(lambda t: _profile_npz(t, "h.npz", data_params=np.full((3, 6, 10), 1e300))),
         ["1e6"],
     ),
     (
         "huge params header",
-        lambda t: [
-            "run",
-            t / "tiny.toml",
-            "--out",
-            t / "out",
-            "--profile",
-            _profile_npz(t, "g.npz", grid_shape=np.array([9000, 9000])),
-        ],
+        with_profile(lambda t: _profile_npz(t, "g.npz", grid_shape=np.array([9000, 9000]))),
         ["shape"],
     ),
     (
         "features with NaN width",
-        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _features_nan(t)],
+        with_profile(lambda t: _features_nan(t)),
         ["NaN"],
     ),
     (
         "profile of another map",
-        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _other_map_profile(t)],
+        with_profile(lambda t: _other_map_profile(t)),
         ["another occupancy"],
     ),
-    ("profile is a FIFO", lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", t / "fifo"], ["FIFO"]),
+    ("profile is a FIFO", with_profile(lambda t: t / "fifo"), ["FIFO"]),
     # -- command-line numbers and choices ----------------------------------------------------
     (
         "SOR relaxation 5",
@@ -489,31 +473,17 @@ CASES = [
     ),
     (
         "features looking 1e12 m ahead",
-        lambda t: [
-            "run",
-            t / "tiny.toml",
-            "--out",
-            t / "out",
-            "--profile",
-            _features_profile(t, "f.npz", turn_horizon_m=1e12),
-        ],
+        with_profile(lambda t: _features_profile(t, "f.npz", turn_horizon_m=1e12)),
         ["look-ahead"],
     ),
     (
         "features of width 0",
-        lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", _features_profile(t, "w.npz", width_m=0.0)],
+        with_profile(lambda t: _features_profile(t, "w.npz", width_m=0.0)),
         ["width_m"],
     ),
     (
         "features centres as text",
-        lambda t: [
-            "run",
-            t / "tiny.toml",
-            "--out",
-            t / "out",
-            "--profile",
-            _features_profile(t, "c.npz", centres_m="0.2"),
-        ],
+        with_profile(lambda t: _features_profile(t, "c.npz", centres_m="0.2")),
         ["centres_m"],
     ),
 ]
