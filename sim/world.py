@@ -13,16 +13,17 @@ chair and with rays, never with the floor or itself, so pieces resting on the fl
 per step. URDF models stay bodies of their own.
 
 Occupancy. ``[grid] occupancy = "conservative"`` (the default for scenes with a map) marks a
-cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`), and URDF models,
-whose geometry is not boxes, are sampled by vertical rays on a lattice of at most
-``model_sample_m`` spacing over their bounding boxes. ``"centre"`` (the default for scenes
-without a map, whose demonstrations were recorded against it) is one vertical ray per cell
-centre, which loses obstacles that cover no centre. Rays are cast from
-above everything down to ``floor_threshold_m`` with ``rayTestBatch``, in chunks of at most 16383
-rays (the batch returns one result fewer than it is given at 16384), and the chair's collision
-group is masked out so it never shows up in the grid. A ROS map's unknown cells are carried
-into the grid as ``meta["unknown"]`` (any cell that overlaps an unknown pixel), and blocked for
-planning unless ``[scene] unknown = "free"``; they are not walls in the simulation.
+cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`),
+and URDF models, whose geometry is not boxes, are sampled by vertical rays on a lattice of at
+most ``model_sample_m`` spacing over their bounding boxes; :meth:`World.obstacle_distance_m`
+gives the distances to the geometry that its C-space is inflated by. ``"centre"`` (the default
+for hand-built scenes, on which the transfer hyperparameters were chosen) is one vertical ray
+per cell centre, which loses obstacles that cover no centre. Rays are cast from above everything
+down to ``floor_threshold_m`` with ``rayTestBatch``, in chunks of at most 16383 rays (the batch
+returns one result fewer than it is given at 16384), and the chair's collision group is masked
+out so it never shows up in the grid. A ROS map's unknown cells are carried into the grid as
+``meta["unknown"]`` (any cell that overlaps an unknown pixel), and blocked for planning unless
+``[scene] unknown = "free"``; they are not walls in the simulation.
 """
 
 from __future__ import annotations

@@ -567,10 +567,16 @@ def test_a_16_bit_png_reads_as_the_same_map(tmp_path):
 # -- processes -------------------------------------------------------------------------------------
 
 
+def _interruptible() -> None:
+    # A shell starts background jobs with SIGINT ignored, and Python keeps an ignored SIGINT;
+    # these tests are about a command that can be interrupted, wherever the suite runs.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _hfnav(*args, **kw):
     return subprocess.Popen(
         [sys.executable, "-m", "hfnav.tools.cli", *map(str, args)], cwd=ROOT, stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible, **kw,
     )  # fmt: skip
 
 
