@@ -118,6 +118,16 @@ def tiny(**replace) -> str:
     return text
 
 
+def existing(name: str, make):
+    """A case whose output ``name`` (relative to the case folder) exists before it runs."""
+
+    def argv(t: Path):
+        (t / name).write_text("kept\n")
+        return make(t)
+
+    return argv
+
+
 def with_profile(make):
     """A case running the tiny scenario with the profile ``make(tmp)`` writes."""
     return lambda t: ["run", t / "tiny.toml", "--out", t / "out", "--profile", make(t)]
@@ -202,6 +212,19 @@ CASES = [
         ["cells", "more than"],
     ),
     # -- scenario values --------------------------------------------------------------------
+    ("unknown occupancy method", run_with(SCENE + '[grid]\noccupancy = "exact"\n'), ["'grid.occupancy'", "centre"]),
+    ("model ray spacing of 0", run_with(SCENE + "[grid]\nmodel_sample_m = 0\n"), ["'grid.model_sample_m'", "> 0"]),
+    ("model ray spacing as text", run_with(SCENE + '[grid]\nmodel_sample_m = "2 cm"\n'), ["'grid.model_sample_m'"]),
+    (
+        "unknown cells neither obstacle nor free",
+        run_with('name = "m"\n[scene]\nmap = "m.yaml"\nunknown = "maybe"\n'),
+        ["'scene.unknown'", "obstacle"],
+    ),
+    (
+        "existing occupancy map without --force",
+        existing("out/room_occupancy.yaml", run_with(SCENE)),
+        ["room_occupancy.yaml", "--force"],
+    ),
     (
         "infinite bounds",
         run_with(SCENE + "[grid]\nbounds_xy_m = [[0, 0], [inf, 5]]\n"),
