@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hfnav.planner.grid import OccupancyGrid
-from hfnav.planner.raster import downsample_any, rasterize_rectangles
+from hfnav.planner.raster import downsample_any, rasterize_rectangles, rectangle_distance_m
 
 
 def _clip(poly: list[tuple[float, float]], x0, y0, x1, y1) -> list[tuple[float, float]]:
@@ -139,7 +139,7 @@ def test_rectangle_distance_is_the_exact_euclidean_distance(rng):
         centre = rng.uniform([0.5, 0.8], [2.8, 2.6])
         half = rng.uniform(0.005, 0.5, 2)
         yaw = float(rng.uniform(-np.pi, np.pi))
-        d = rectangle_distance_from_raster(template, centre, half, yaw)
+        d = rectangle_distance_m(template, [centre], [half], [yaw], max_distance_m=0.6)
         c, s = math.cos(yaw), math.sin(yaw)
         signs = ((-1, -1), (1, -1), (1, 1), (-1, 1))
         corners = np.array(
@@ -153,15 +153,7 @@ def test_rectangle_distance_is_the_exact_euclidean_distance(rng):
         assert np.isinf(d[expected > 0.6 + 1e-9]).all()
 
 
-def rectangle_distance_from_raster(template, centre, half, yaw):
-    from hfnav.planner.raster import rectangle_distance_m
-
-    return rectangle_distance_m(template, [centre], [half], [yaw], max_distance_m=0.6)
-
-
 def test_inflating_by_geometry_distance_is_never_thicker_than_by_cell_squares(rng):
-    from hfnav.planner.raster import rectangle_distance_m
-
     template = OccupancyGrid(np.zeros((40, 40), bool), 0.1, (0.0, 0.0))
     centres, halves, yaws = rng.uniform(0.5, 3.5, (6, 2)), rng.uniform(0.01, 0.3, (6, 2)), rng.uniform(0, 3, 6)
     grid = template.with_occupied(rasterize_rectangles(template, centres, halves, yaws))
