@@ -294,14 +294,12 @@ class Chair:
     def limit(self, v_mps: float, omega_radps: float, dt_s: float) -> np.ndarray:
         """Clip a request to the speed limits and rate-limit it to the acceleration limits."""
         p = self.params
-        target = np.array(
-            [
-                np.clip(v_mps, -p.max_reverse_mps, p.max_speed_mps),
-                np.clip(omega_radps, -p.max_yaw_rate_radps, p.max_yaw_rate_radps),
-            ]
-        )
-        step = np.array([p.max_accel_mps2, p.max_yaw_accel_radps2]) * dt_s
-        self.command = self.command + np.clip(target - self.command, -step, step)
+        # Scalar arithmetic: this runs before every physics step.
+        v = min(max(float(v_mps), -p.max_reverse_mps), p.max_speed_mps)
+        w = min(max(float(omega_radps), -p.max_yaw_rate_radps), p.max_yaw_rate_radps)
+        dv, dw = p.max_accel_mps2 * dt_s, p.max_yaw_accel_radps2 * dt_s
+        v0, w0 = float(self.command[0]), float(self.command[1])
+        self.command = np.array([v0 + min(max(v - v0, -dv), dv), w0 + min(max(w - w0, -dw), dw)])
         return self.command
 
     def apply(self, physics_dt_s: float) -> None:

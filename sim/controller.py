@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["ControllerSettings", "PathTracker", "footprint_offsets_m", "obstacle_clearance"]
+__all__ = ["ControllerSettings", "PathTracker", "check_clearance", "footprint_offsets_m", "obstacle_clearance"]
 
 
 @dataclass(frozen=True)
@@ -63,30 +63,47 @@ class ControllerSettings:
             raise ValueError("min_speed_fraction must be in [0, 1]")
 
 
-def obstacle_clearance(grid, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
+def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """A function: world points (n, 2) -> exact distance (n,) to the nearest occupied cell's square.
 
     The four nearest occupied cell centres are looked up in a k-d tree and the distance to each
-    one's square is computed exactly (the nearest square is always among them on a grid).
+    one's square is computed exactly (the nearest square is always among them on a grid). With
+    ``saturate_m`` the function returns ``min(distance, saturate_m)``, still exactly: the search
+    then stops at the centres that could be nearer than ``saturate_m``, several times faster
+    away from obstacles.
     """
     occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
     cells = np.argwhere(occ) - (1 if border else 0)
     if len(cells) == 0:
-        return lambda pts: np.full(len(pts), np.inf)
+        cap = np.inf if saturate_m is None else float(saturate_m)
+        return lambda pts: np.full(len(np.asarray(pts).reshape(-1, 2)), cap)
     centres = grid.ij_to_xy_m(cells)
     tree = cKDTree(centres)
     half = 0.5 * grid.resolution_m
     k = min(4, len(centres))
+    # A square nearer than saturate_m has its centre within saturate_m + half a diagonal.
+    bound = np.inf if saturate_m is None else float(saturate_m) + math.sqrt(2.0) * half + 1e-9
+    # Neighbours beyond the bound come back as index len(centres): a centre infinitely far.
+    padded = np.vstack([centres, [np.inf, np.inf]])
 
     def clearance(points_xy_m: np.ndarray) -> np.ndarray:
         pts = np.asarray(points_xy_m, float).reshape(-1, 2)
-        _, idx = tree.query(pts, k=k)
+        _, idx = tree.query(pts, k=k, distance_upper_bound=bound)
         idx = idx.reshape(len(pts), k)
-        d = np.abs(centres[idx] - pts[:, None, :]) - half
-        box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0))
-        return box.min(axis=1)
+        d = np.abs(padded[idx] - pts[:, None, :]) - half
+        box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0)).min(axis=1)
+        return box if saturate_m is None else np.minimum(box, saturate_m)
 
     return clearance
+
+
+def check_clearance(grid, settings: ControllerSettings, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """The footprint check's clearance function: :func:`obstacle_clearance` saturated at the
+    larger of the check's two margins, which is all the check compares with, so it decides
+    exactly as with the full distance."""
+    return obstacle_clearance(
+        grid, border=border, saturate_m=max(settings.comfort_margin_m, settings.footprint_margin_m)
+    )
 
 
 def footprint_offsets_m(length_m: float, width_m: float, n: int = 5) -> np.ndarray:
@@ -191,30 +208,26 @@ class PathTracker:
     ) -> tuple[float, float]:
         """``(v_mps, omega_radps)`` for the chair at ``xy_m``, ``yaw_rad``.
 
-        ``clearance_m`` is the distance from the chair's footprint to the nearest obstacle.
-        ``footprint_clearance`` maps world points (n, 2) to their distance to the nearest
-        obstacle; with ``footprint_offsets_m`` (k, 2), the footprint's points in the chair
-        frame, it enables the footprint check. ``current`` is the (v, omega) being applied now.
+        ``clearance_m`` is the distance from the chair's footprint (the points
+        ``footprint_offsets_m`` at this pose) to the nearest obstacle. ``footprint_clearance``
+        maps world points (n, 2) to their distance to the nearest obstacle (saturated at the
+        margins, see :func:`check_clearance`); with ``footprint_offsets_m`` (k, 2), the
+        footprint's points in the chair frame, it enables the footprint check. ``current`` is
+        the (v, omega) being applied now.
         """
         if current is not None:
             self.current = current
         v, omega = self._track(xy_m, yaw_rad, clearance_m)
         if footprint_clearance is None or footprint_offsets_m is None or (v == 0.0 and omega == 0.0):
             return v, omega
-        return self._safe(xy_m, yaw_rad, v, omega, footprint_clearance, footprint_offsets_m)
+        return self._safe(xy_m, yaw_rad, v, omega, clearance_m, footprint_clearance, footprint_offsets_m)
 
-    def _safe(self, xy_m, yaw_rad, v, omega, clearance_fn, offsets):
+    def _safe(self, xy_m, yaw_rad, v, omega, now, clearance_fn, offsets):
         s = self.settings
         cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
         # Backing off a little is how a driver gets a long chair out of a tight corner.
         cands += [(-0.15, dw) for dw in (0.0, omega, -0.4, 0.4)]
         cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
-        now = float(
-            clearance_fn(
-                xy_m
-                + offsets @ np.array([[math.cos(yaw_rad), math.sin(yaw_rad)], [-math.sin(yaw_rad), math.cos(yaw_rad)]])
-            ).min()
-        )
         # Keep the comfort margin where some command can, else the hard margin; inside a margin
         # already, get no closer.
         comfort, hard = min(s.comfort_margin_m, now), min(s.footprint_margin_m, now)
@@ -245,26 +258,26 @@ class PathTracker:
         steps = 6
         dt = s.check_horizon_s / steps
         n = len(cands)
-        x = np.full(n, xy_m[0], float)
-        y = np.full(n, xy_m[1], float)
-        th = np.full(n, yaw_rad, float)
-        worst = np.full(n, np.inf)
+        # The poses do not depend on the clearance, so integrate every step first and look the
+        # footprints up in one query (the lookup's fixed cost dominates at these sizes).
+        av, aw = self.accel_limits
         cur_v = np.full(n, self.current[0])
         cur_w = np.full(n, self.current[1])
-        av, aw = self.accel_limits
-        for _ in range(steps):
+        x, y, th = np.full(n, float(xy_m[0])), np.full(n, float(xy_m[1])), np.full(n, float(yaw_rad))
+        poses = np.empty((3, steps, n))
+        for k in range(steps):
             cur_v = cur_v + np.clip(cands[:, 0] - cur_v, -av * dt, av * dt)
             cur_w = cur_w + np.clip(cands[:, 1] - cur_w, -aw * dt, aw * dt)
             th_mid = th + 0.5 * cur_w * dt
             x = x + cur_v * dt * np.cos(th_mid)
             y = y + cur_v * dt * np.sin(th_mid)
             th = th + cur_w * dt
-            c, sn = np.cos(th), np.sin(th)
-            px = x[:, None] + c[:, None] * offsets[None, :, 0] - sn[:, None] * offsets[None, :, 1]
-            py = y[:, None] + sn[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]
-            d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(n, -1).min(axis=1)
-            worst = np.minimum(worst, d)
-        return worst
+            poses[:, k] = x, y, th
+        c, sn = np.cos(poses[2])[..., None], np.sin(poses[2])[..., None]
+        px = poses[0][..., None] + c * offsets[:, 0] - sn * offsets[:, 1]
+        py = poses[1][..., None] + sn * offsets[:, 0] + c * offsets[:, 1]
+        d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(steps, n, -1)
+        return d.min(axis=(0, 2))
 
     def _track(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:
         s = self.settings

@@ -21,7 +21,7 @@ import numpy as np
 from hfnav.planner.field import HarmonicField
 from hfnav.planner.metrics import hausdorff, mean_deviation
 from hfnav.planner.policy import descent_directions, extract_path
-from hfnav.sim.controller import PathTracker, footprint_offsets_m, obstacle_clearance
+from hfnav.sim.controller import PathTracker, check_clearance, footprint_offsets_m, obstacle_clearance
 from hfnav.sim.drive import ChairLoop, LoopSettings
 from hfnav.sim.planning import PlanningProblem
 from hfnav.sim.world import World
@@ -130,6 +130,7 @@ def run_episode(
 
     footprint = footprint_offsets_m(params.length_m, params.width_m)
     clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only)
+    check_clearance_at = check_clearance(problem.grid, ctl, border=sc.grid_only)
     loop_settings = LoopSettings(control_rate_hz=ctl.control_rate_hz)
     trace = {k: [] for k in TRACE_KEYS}
     plans, events = [], []
@@ -158,7 +159,7 @@ def run_episode(
                 except ValueError:
                     pass  # off the reachable set for a moment: keep the old path
             v_cmd, w_cmd = tracker.command(
-                st.xy_m, st.yaw_rad, clearance, clearance_at if ctl.footprint_check else None, footprint,
+                st.xy_m, st.yaw_rad, clearance, check_clearance_at if ctl.footprint_check else None, footprint,
                 current=loop.command,
             )  # fmt: skip
             row = (

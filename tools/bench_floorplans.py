@@ -91,11 +91,14 @@ def bench_static_pieces(quick: bool, rng: np.random.Generator, say) -> list[dict
                 row["physics_steps_per_second_joined"] / row["physics_steps_per_second_per_piece"], 2
             )
             field = solve_field(problem.cspace.occupied, problem.goal)
-            t0 = time.perf_counter()
-            ep = run_episode(problem, field, label="generic", start_xy_m=problem.start_xy_m, start_yaw_rad=0.0)
-            with RunLog(Path(tmp) / "b.rrd") as log:
-                log.log_episode("generic", ep, sc.chair)
-            wall = time.perf_counter() - t0
+
+            def logged_episode(problem=problem, field=field, folder=Path(tmp), chair=sc.chair):
+                ep = run_episode(problem, field, label="generic", start_xy_m=problem.start_xy_m, start_yaw_rad=0.0)
+                with RunLog(folder / "b.rrd") as log:
+                    log.log_episode("generic", ep, chair)
+                return ep
+
+            wall, ep = _median_time(logged_episode, 3)
             row |= {
                 "end_reason": ep.end_reason,
                 "collisions": ep.collisions,

@@ -206,7 +206,7 @@ def bench_solver(quick: bool, rng: np.random.Generator, say) -> list[dict]:
 def bench_sim(quick: bool, rng: np.random.Generator, say) -> dict:
     from hfnav.planner.field import solve_field as solve
     from hfnav.sim.chair import Chair
-    from hfnav.sim.controller import PathTracker, footprint_offsets_m, obstacle_clearance
+    from hfnav.sim.controller import PathTracker, check_clearance, footprint_offsets_m
     from hfnav.sim.episode import plan_path_xy_m, random_starts, run_episode
     from hfnav.sim.planning import build_problem
     from hfnav.sim.rerun_log import RunLog
@@ -252,7 +252,7 @@ def bench_sim(quick: bool, rng: np.random.Generator, say) -> dict:
         goal_radius_m=0.2,
         accel_limits=(0.8, 2.0),
     )
-    clear = obstacle_clearance(problem.grid, border=False)
+    clear = check_clearance(problem.grid, sc.controller, border=False)
     fp = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
     tr = ep.trace
     ticks = []
