@@ -29,7 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["ControllerSettings", "PathTracker", "check_clearance", "footprint_offsets_m", "obstacle_clearance"]
+__all__ = [
+    "ControllerSettings",
+    "PathTracker",
+    "check_clearance",
+    "checked_command",
+    "rollout_clearance",
+    "footprint_offsets_m",
+    "obstacle_clearance",
+]
 
 
 @dataclass(frozen=True)
@@ -113,6 +121,92 @@ def footprint_offsets_m(length_m: float, width_m: float, n: int = 5) -> np.ndarr
     ys = np.linspace(-width_m / 2, width_m / 2, n)
     pts = [(x, y) for x in xs for y in (ys[0], ys[-1])] + [(x, y) for x in (xs[0], xs[-1]) for y in ys[1:-1]]
     return np.array(pts)
+
+
+def checked_command(
+    settings: ControllerSettings,
+    xy_m: np.ndarray,
+    yaw_rad: float,
+    v: float,
+    omega: float,
+    *,
+    now_m: float,
+    clearance_fn: Callable[[np.ndarray], np.ndarray],
+    offsets_m: np.ndarray,
+    current: tuple[float, float],
+    accel_limits: tuple[float, float],
+    comfort_margin_m: float | None = None,
+    reverse: bool = True,
+) -> tuple[float, float]:
+    """The footprint check: of a small set of commands around ``(v, omega)``, the cheapest whose
+    footprint, rolled out over ``check_horizon_s`` from the ``current`` command under the
+    acceleration limits, keeps the margins; ``(0, 0)`` if none does.
+
+    ``now_m`` is the footprint's clearance at this pose. ``comfort_margin_m`` (default: the
+    settings') is kept while driving where some command can, else ``footprint_margin_m``;
+    ``reverse`` allows backing off slowly out of a tight corner.
+    """
+    s = settings
+    comfort_margin_m = s.comfort_margin_m if comfort_margin_m is None else comfort_margin_m
+    cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
+    if reverse:
+        # Backing off a little is how a driver gets a long chair out of a tight corner.
+        cands += [(-0.15, dw) for dw in (0.0, omega, -0.4, 0.4)]
+    cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
+    # Keep the comfort margin where some command can, else the hard margin; inside a margin
+    # already, get no closer.
+    comfort, hard = min(comfort_margin_m, now_m), min(s.footprint_margin_m, now_m)
+    # Try the candidates cheapest first, a few at a time: most ticks the requested command
+    # itself keeps the comfort margin, and the first in cost order that does is the answer.
+    cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
+    order = np.argsort(cost, kind="stable")
+    worst = np.full(len(order), -np.inf)
+    moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort
+    for lo, hi in ((0, 1), (1, 7), (7, len(order))):
+        batch = order[lo:hi]
+        worst[lo:hi] = rollout_clearance(
+            s, xy_m, yaw_rad, cands[batch], clearance_fn, offsets_m, current=current, accel_limits=accel_limits
+        )
+        # The comfort margin is for driving along things; turning in place keeps the hard one.
+        slow = np.abs(cands[batch, 0]) < 0.1
+        keeps = moving[lo:hi] & ((worst[lo:hi] >= comfort) | (slow & (worst[lo:hi] >= hard)))
+        if keeps.any():
+            k = batch[int(np.argmax(keeps))]
+            return float(cands[k, 0]), float(cands[k, 1])
+    if (worst >= hard).any():
+        k = order[int(np.argmax(worst >= hard))]
+        return float(cands[k, 0]), float(cands[k, 1])
+    return 0.0, 0.0
+
+
+def rollout_clearance(
+    settings: ControllerSettings, xy_m, yaw_rad, cands, clearance_fn, offsets, *, current, accel_limits
+) -> np.ndarray:
+    """Smallest footprint clearance (per candidate command (n, 2)) over the check's horizon, with
+    the chair's acceleration limits applied from its ``current`` command."""
+    steps = 6
+    dt = settings.check_horizon_s / steps
+    n = len(cands)
+    # The poses do not depend on the clearance, so integrate every step first and look the
+    # footprints up in one query (the lookup's fixed cost dominates at these sizes).
+    av, aw = accel_limits
+    cur_v = np.full(n, current[0])
+    cur_w = np.full(n, current[1])
+    x, y, th = np.full(n, float(xy_m[0])), np.full(n, float(xy_m[1])), np.full(n, float(yaw_rad))
+    poses = np.empty((3, steps, n))
+    for k in range(steps):
+        cur_v = cur_v + np.clip(cands[:, 0] - cur_v, -av * dt, av * dt)
+        cur_w = cur_w + np.clip(cands[:, 1] - cur_w, -aw * dt, aw * dt)
+        th_mid = th + 0.5 * cur_w * dt
+        x = x + cur_v * dt * np.cos(th_mid)
+        y = y + cur_v * dt * np.sin(th_mid)
+        th = th + cur_w * dt
+        poses[:, k] = x, y, th
+    c, sn = np.cos(poses[2])[..., None], np.sin(poses[2])[..., None]
+    px = poses[0][..., None] + c * offsets[:, 0] - sn * offsets[:, 1]
+    py = poses[1][..., None] + sn * offsets[:, 0] + c * offsets[:, 1]
+    d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(steps, n, -1)
+    return d.min(axis=(0, 2))
 
 
 def _wrap(a: float) -> float:
@@ -223,61 +317,10 @@ class PathTracker:
         return self._safe(xy_m, yaw_rad, v, omega, clearance_m, footprint_clearance, footprint_offsets_m)
 
     def _safe(self, xy_m, yaw_rad, v, omega, now, clearance_fn, offsets):
-        s = self.settings
-        cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
-        # Backing off a little is how a driver gets a long chair out of a tight corner.
-        cands += [(-0.15, dw) for dw in (0.0, omega, -0.4, 0.4)]
-        cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
-        # Keep the comfort margin where some command can, else the hard margin; inside a margin
-        # already, get no closer.
-        comfort, hard = min(s.comfort_margin_m, now), min(s.footprint_margin_m, now)
-        # Try the candidates cheapest first, a few at a time: most ticks the tracking command
-        # itself keeps the comfort margin, and the first in cost order that does is the answer.
-        cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
-        order = np.argsort(cost, kind="stable")
-        worst = np.full(len(order), -np.inf)
-        moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort
-        for lo, hi in ((0, 1), (1, 7), (7, len(order))):
-            batch = order[lo:hi]
-            worst[lo:hi] = self._rollout(xy_m, yaw_rad, cands[batch], clearance_fn, offsets)
-            # The comfort margin is for driving along things; turning in place keeps the hard one.
-            slow = np.abs(cands[batch, 0]) < 0.1
-            keeps = moving[lo:hi] & ((worst[lo:hi] >= comfort) | (slow & (worst[lo:hi] >= hard)))
-            if keeps.any():
-                k = batch[int(np.argmax(keeps))]
-                return float(cands[k, 0]), float(cands[k, 1])
-        if (worst >= hard).any():
-            k = order[int(np.argmax(worst >= hard))]
-            return float(cands[k, 0]), float(cands[k, 1])
-        return 0.0, 0.0
-
-    def _rollout(self, xy_m, yaw_rad, cands, clearance_fn, offsets) -> np.ndarray:
-        """Smallest footprint clearance (per candidate) over the horizon, with the chair's
-        acceleration limits applied from its present command."""
-        s = self.settings
-        steps = 6
-        dt = s.check_horizon_s / steps
-        n = len(cands)
-        # The poses do not depend on the clearance, so integrate every step first and look the
-        # footprints up in one query (the lookup's fixed cost dominates at these sizes).
-        av, aw = self.accel_limits
-        cur_v = np.full(n, self.current[0])
-        cur_w = np.full(n, self.current[1])
-        x, y, th = np.full(n, float(xy_m[0])), np.full(n, float(xy_m[1])), np.full(n, float(yaw_rad))
-        poses = np.empty((3, steps, n))
-        for k in range(steps):
-            cur_v = cur_v + np.clip(cands[:, 0] - cur_v, -av * dt, av * dt)
-            cur_w = cur_w + np.clip(cands[:, 1] - cur_w, -aw * dt, aw * dt)
-            th_mid = th + 0.5 * cur_w * dt
-            x = x + cur_v * dt * np.cos(th_mid)
-            y = y + cur_v * dt * np.sin(th_mid)
-            th = th + cur_w * dt
-            poses[:, k] = x, y, th
-        c, sn = np.cos(poses[2])[..., None], np.sin(poses[2])[..., None]
-        px = poses[0][..., None] + c * offsets[:, 0] - sn * offsets[:, 1]
-        py = poses[1][..., None] + sn * offsets[:, 0] + c * offsets[:, 1]
-        d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(steps, n, -1)
-        return d.min(axis=(0, 2))
+        return checked_command(
+            self.settings, xy_m, yaw_rad, v, omega, now_m=now, clearance_fn=clearance_fn, offsets_m=offsets,
+            current=self.current, accel_limits=self.accel_limits,
+        )  # fmt: skip
 
     def _track(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:
         s = self.settings

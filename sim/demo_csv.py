@@ -28,11 +28,18 @@ import numpy as np
 
 from hfnav.planner.files import read_text, shown
 
-__all__ = ["COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "read_demo_csv"]
+__all__ = ["ASSIST_COLUMNS", "COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "TickRecorder", "read_demo_csv"]
 
 MAX_DEMO_BYTES = 256_000_000  # about 3 million rows: days of driving at 30 Hz
 REQUIRED = ("t_s", "x_m", "y_m", "yaw_rad")
 COLUMNS = ("t_s", "x_m", "y_m", "yaw_rad", "v_mps", "omega_radps", "v_cmd_mps", "omega_cmd_radps", "collisions")
+# Added by an assisted recording (header "assist: safety" or "blend"): the user's own command,
+# the assist's, the executed request (before the chair's rate limits, which v_cmd_mps is after)
+# and the arbitration weight (0: the user's command, 1: the assist's).
+ASSIST_COLUMNS = (
+    "v_user_mps", "omega_user_radps", "v_assist_mps", "omega_assist_radps",
+    "v_executed_mps", "omega_executed_radps", "assist_weight",
+)  # fmt: skip
 
 
 class DemoCsvError(ValueError):
@@ -62,6 +69,11 @@ class DemoRecording:
     @property
     def t_s(self) -> np.ndarray:
         return self.columns["t_s"]
+
+    @property
+    def assist(self) -> str:
+        """The shared-control mode it was recorded with ("off" for the user's own driving)."""
+        return self.header.get("assist", "off")
 
     @property
     def yaw_rad(self) -> np.ndarray:
@@ -139,18 +151,18 @@ class DemoWriter:
     """Writes a demonstration tick by tick, flushed every row, so a killed recording loads up to
     its last tick. (``hfnav teleop`` gives it the temporary path of its output set.)"""
 
-    def __init__(self, path: str | os.PathLike, header: dict):
-        self.path = Path(path)
+    def __init__(self, path: str | os.PathLike, header: dict, columns: tuple[str, ...] = COLUMNS):
+        self.path, self.columns = Path(path), tuple(columns)
         self.fh = open(self.path, "w", buffering=1)
         self.fh.write("# hfnav demonstration\n")
         for key, value in header.items():
             self.fh.write(f"# {key}: {value}\n")
-        self.fh.write(",".join(COLUMNS) + "\n")
+        self.fh.write(",".join(self.columns) + "\n")
         self.fh.flush()
         self.rows = 0
 
     def write(self, **values) -> None:
-        self.fh.write(",".join(_fmt(values.get(c, 0.0)) for c in COLUMNS) + "\n")
+        self.fh.write(",".join(_fmt(values.get(c, 0.0)) for c in self.columns) + "\n")
         self.fh.flush()
         self.rows += 1
 
@@ -165,6 +177,22 @@ class DemoWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class TickRecorder:
+    """The writer's interface, kept in memory (for evaluations that drive many episodes)."""
+
+    def __init__(self, columns: tuple[str, ...] = COLUMNS + ASSIST_COLUMNS):
+        self.columns = tuple(columns)
+        self.data: dict[str, list[float]] = {c: [] for c in self.columns}
+
+    def write(self, **values) -> None:
+        for c in self.columns:
+            self.data[c].append(float(values.get(c, 0.0)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Each column (n,)."""
+        return {c: np.array(v) for c, v in self.data.items()}
 
 
 def _fmt(v) -> str:

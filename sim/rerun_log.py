@@ -17,6 +17,9 @@ recording appears only together with the rest of a command's outputs.) Entity pa
 ``world/trajectory/<label>``                         driven path so far
 ``world/learning/<name>/angle_error_rad``            per-cell final angle errors (2D points)
 ``control/<label>/<signal>``                         time series on ``sim_time``
+``control/<label>/assist/<signal>``                  shared control: user, assist and executed
+                                                     commands, and the arbitration weight
+``control/<label>/belief/goal_<k>``                  the intent filter's belief in goal k
 ``events/<label>/collision``                         collision events
 ``learning/<name>/{error,mean_angle_rad,max_angle_rad}``  learning curve on ``iteration``
 
@@ -265,7 +268,9 @@ class RunLog:
         self.rec.log(f"events/{label}/collision", rr.TextLog(text, level="WARN"))
 
     # -- layout -------------------------------------------------------------------------------
-    def send_blueprint(self, labels: list[str], *, learning: list[str] = (), follow: str | None = None) -> None:
+    def send_blueprint(
+        self, labels: list[str], *, learning: list[str] = (), follow: str | None = None, assist: bool = False
+    ) -> None:
         """The default layout: 2D map with fields and paths, a 3D view following the chair,
         and time series of control and learning."""
         map_contents = ["world/map/**", "world/demos/**", "world/plans/**", "world/trajectory/**", "world/learning/**"]
@@ -310,6 +315,29 @@ class RunLog:
             )
             for lab in labels[:1]
         ]
+        if assist:
+            # Shared control: the user's, the assist's and the executed command, the weight, the belief.
+            commands = ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "omega_assist_radps",
+                        "omega_executed_radps")  # fmt: skip
+            series = (
+                [
+                    rrb.TimeSeriesView(
+                        name=f"assist: {lab}",
+                        origin=f"control/{lab}",
+                        contents=[f"control/{lab}/assist/{k}" for k in commands],
+                    )  # fmt: skip
+                    for lab in labels[:1]
+                ]
+                + [
+                    rrb.TimeSeriesView(
+                        name=f"weight and goal belief: {lab}",
+                        origin=f"control/{lab}",
+                        contents=[f"control/{lab}/assist/assist_weight", f"control/{lab}/belief/**"],
+                    )  # fmt: skip
+                    for lab in labels[:1]
+                ]
+                + series
+            )
         learn_views = [rrb.TimeSeriesView(name=f"learning: {n}", origin=f"learning/{n}") for n in learning]
         bp = rrb.Blueprint(
             rrb.Horizontal(

@@ -126,7 +126,7 @@ class ScriptInput:
         self.latch = KeyLatch()
         self.next = 0
 
-    def poll(self, t_s: float) -> KeyLatch:
+    def poll(self, t_s: float, state=None) -> KeyLatch:
         while self.next < len(self.commands) and self.commands[self.next][0] <= t_s + 1e-9:
             _, cmd, args = self.commands[self.next]
             if cmd == "set":
@@ -170,7 +170,7 @@ class TerminalInput:
         self.latch = KeyLatch()
         self.buffer = ""
 
-    def poll(self, t_s: float) -> KeyLatch:
+    def poll(self, t_s: float, state=None) -> KeyLatch:
         while select.select([self.fd], [], [], 0)[0]:
             data = os.read(self.fd, 64).decode(errors="ignore")
             if not data:
@@ -211,7 +211,7 @@ class GuiInput:
             pb.B3G_UP_ARROW: "up", pb.B3G_DOWN_ARROW: "down", pb.B3G_LEFT_ARROW: "left", pb.B3G_RIGHT_ARROW: "right",
         }  # fmt: skip
 
-    def poll(self, t_s: float) -> KeyLatch:
+    def poll(self, t_s: float, state=None) -> KeyLatch:
         events = self.pb.getKeyboardEvents(physicsClientId=self.client)
         for code, state in events.items():
             if state & self.pb.KEY_WAS_TRIGGERED and code in self.keys:
@@ -245,7 +245,7 @@ class GamepadInput:
         self.max_v, self.max_w = max_speed_mps, max_yaw_rate_radps
         self.latch = KeyLatch()
 
-    def poll(self, t_s: float) -> KeyLatch:
+    def poll(self, t_s: float, state=None) -> KeyLatch:
         for event in self.pygame.event.get():
             if event.type == self.pygame.JOYBUTTONDOWN:
                 self.latch.quit = True
@@ -287,11 +287,14 @@ def teleop(
     max_duration_s: float = 600.0,
     stop_at_goal: bool = False,
     status=None,
+    assistant=None,
 ) -> TeleopResult:
     """Drive the chair from ``source`` and write every control tick to ``writer``.
 
     The physics, limits and control rate are those of autonomous episodes (one
-    :class:`~hfnav.sim.drive.ChairLoop`).
+    :class:`~hfnav.sim.drive.ChairLoop`). ``source.poll(t_s, state)`` gives the user's command;
+    an ``assistant`` (:class:`hfnav.sim.assist.Assistant`) turns it into the executed one, and
+    every tick then also records the user's and the assist's commands and the weight.
     """
     from hfnav.sim.drive import ChairLoop, LoopSettings
 
@@ -306,8 +309,8 @@ def teleop(
     n_ticks = int(math.ceil(max_duration_s / loop.dt_s))
     for tick in range(n_ticks + 1):
         t_s = loop.t_s
-        latch = source.poll(t_s)
         st = loop.state()
+        latch = source.poll(t_s, st)
         touching = bool(loop.touching())
         if touching and not touching_before:
             collisions += 1
@@ -315,9 +318,22 @@ def teleop(
                 log.log_event("teleop", t_s, f"collision {collisions}")
         touching_before = touching
         v_cmd, omega_cmd = loop.command
+        user = (latch.v_mps, latch.omega_radps)
+        step = None
+        if assistant is not None:
+            now_m = assistant.footprint_clearance_m(st.xy_m, st.yaw_rad)
+            step = assistant.step(st.xy_m, st.yaw_rad, user, now_m=now_m, current=loop.command, dt_s=loop.dt_s)
+        request = step.executed if step is not None else user
+        extra = {}
+        if step is not None:
+            extra = {
+                "v_user_mps": user[0], "omega_user_radps": user[1], "v_assist_mps": step.assist[0],
+                "omega_assist_radps": step.assist[1], "v_executed_mps": request[0],
+                "omega_executed_radps": request[1], "assist_weight": step.weight,
+            }  # fmt: skip
         writer.write(
             t_s=t_s, x_m=st.xy_m[0], y_m=st.xy_m[1], yaw_rad=st.yaw_rad, v_mps=st.v_mps,
-            omega_radps=st.omega_radps, v_cmd_mps=v_cmd, omega_cmd_radps=omega_cmd, collisions=collisions,
+            omega_radps=st.omega_radps, v_cmd_mps=v_cmd, omega_cmd_radps=omega_cmd, collisions=collisions, **extra,
         )  # fmt: skip
         if log is not None:
             signals = {
@@ -326,6 +342,9 @@ def teleop(
                 "v_cmd_mps": v_cmd,
                 "omega_cmd_radps": omega_cmd,
             }
+            if step is not None:
+                signals |= {f"assist/{k}": v for k, v in extra.items()}
+                signals |= {f"belief/goal_{k + 1}": float(b) for k, b in enumerate(step.belief)}
             log.log_pose("teleop", t_s, st.xy_m, st.yaw_rad, signals)
         if status is not None:
             status(t_s, st, latch, collisions)
@@ -337,7 +356,7 @@ def teleop(
             break
         if tick == n_ticks:
             break
-        loop.tick(latch.v_mps, latch.omega_radps)
+        loop.tick(*request)
         if source.realtime:
             delay = wall0 + (tick + 1) * loop.dt_s - time.perf_counter()
             if delay > 0:

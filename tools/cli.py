@@ -21,7 +21,7 @@ DESCRIPTION = (
     "hfnav: preference-learning harmonic-function navigation for a simulated powered wheelchair.\n"
     "Run scenarios headless, learn a user's preferences from driven demonstrations, record them by teleop."
 )
-COMMANDS = ("run", "learn", "field", "teleop", "transform", "bench", "sweep", "scenarios")
+COMMANDS = ("run", "learn", "field", "teleop", "assist-eval", "transform", "bench", "sweep", "scenarios")
 EXIT_CODES = """exit codes:
   0    success
   1    the run completed but failed its task (a chair did not reach the goal, or collided)
@@ -77,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"hfnav {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
-        import_module(f"hfnav.tools.{name}").add_parser(sub, formatter_class=_Formatter, epilog=EXIT_CODES)
+        import_module(f"hfnav.tools.{name.replace('-', '_')}").add_parser(
+            sub, formatter_class=_Formatter, epilog=EXIT_CODES
+        )
     return parser
 
 
@@ -106,7 +108,7 @@ def _run(args) -> int:
     """The command, with input errors as one line and exit code 2."""
     errors = input_errors()
     try:
-        return import_module(f"hfnav.tools.{args.command}").main(args)
+        return import_module(f"hfnav.tools.{args.command.replace('-', '_')}").main(args)
     except errors as exc:
         # Always one line, even if a message quotes text from a file that held a line break.
         message = " ".join(str(exc).split("\n")).replace("\r", " ")

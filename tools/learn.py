@@ -40,6 +40,11 @@ def add_learning_options(p) -> None:
         action="store_true",
         help="learn from demonstrations that end outside the goal region (with a warning)",
     )
+    p.add_argument(
+        "--accept-assisted",
+        action="store_true",
+        help="learn from recordings made with teleop --assist (with a warning)",
+    )
 
 
 def add_parser(sub, **kw) -> None:
@@ -60,6 +65,15 @@ def training_demos(problem: PlanningProblem, args) -> list[Demonstration]:
     demos = load_demos(problem, "train")
     if not demos:
         raise InputError(f"{problem.scenario.path}: no [[demos]] to learn from")
+    assisted = [d for d in demos if d.recording is not None and d.recording.assist != "off"]
+    for d in assisted:
+        text = (
+            f"{d.label}: recorded with teleop --assist {d.recording.assist}, so it shows the assist's way of "
+            "driving as much as the user's"
+        )
+        if not args.accept_assisted:
+            raise InputError(f"{text}; pass --accept-assisted to learn from it anyway")
+        print(f"hfnav: warning: {text}; learning from it anyway (--accept-assisted)", file=sys.stderr)
     problems = check_reaches_goal(problem, demos)
     if problems and not args.accept_incomplete:
         raise InputError(f"{problems[0]}; pass --accept-incomplete to learn from it anyway")

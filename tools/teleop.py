@@ -1,5 +1,11 @@
 """``hfnav teleop``: drive the chair yourself and record a demonstration CSV (and DEMO.rrd beside it).
 
+With ``--assist safety`` or ``--assist blend`` the chair helps (shared control, see
+``hfnav.sim.assist``): every tick then also records the user's and the assist's commands and
+the arbitration weight, and the header says ``assist: MODE``. ``hfnav learn`` refuses such a
+recording as a demonstration unless given ``--accept-assisted``: it shows the assist's way of
+driving as much as the user's.
+
 The recording is written tick by tick under a temporary name and moved into place, with its
 ``.rrd``, when it ends: by ``q``, the script's end, the duration limit, or an interrupt
 (Ctrl-C, SIGTERM, SIGHUP), which ends the recording and keeps what was driven.
@@ -14,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.sim.demo_csv import DemoWriter
+from hfnav.sim.assist import ASSIST_MODES
+from hfnav.sim.demo_csv import ASSIST_COLUMNS, COLUMNS, DemoWriter
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.tools.common import InputError, positive_float, seed, tcp_answers
@@ -35,6 +42,14 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--seed", type=seed, default=0, help="recorded in the header (the simulation is deterministic)")
     p.add_argument("--max-duration-s", type=positive_float, default=600.0, metavar="S", help="end after this long")
     p.add_argument("--stop-at-goal", action="store_true", help="end when the chair is within the goal radius")
+    p.add_argument(
+        "--assist", choices=ASSIST_MODES, default="off",
+        help="shared control: off (you drive), safety (a footprint filter on your command), or blend "
+        "(your command blended with the field-tracking controller toward the goal you seem to head for)",
+    )  # fmt: skip
+    p.add_argument(
+        "--profile", type=Path, metavar="P.npz", help="--assist blend: steer by this learned profile (default: generic)"
+    )
 
 
 def live_address(url: str | None) -> str | None:
@@ -89,9 +104,16 @@ def main(args) -> int:
         raise InputError("--input gui needs a display (DISPLAY is not set); use --input terminal over ssh")
     if scenario.task.start_xy_m is None:
         raise InputError(f"{scenario.path}: teleop needs [task] start_xy_m")
+    if args.profile is not None and args.assist != "blend":
+        raise InputError(f"--profile steers the blend: it needs --assist blend, not --assist {args.assist}")
+    profile = None
+    if args.profile is not None:
+        from hfnav.planner.profile import load_profile
+
+        profile = load_profile(args.profile)
     live = live_address(args.live)
     script = ScriptInput(Path(kind[len("script:") :])) if kind.startswith("script:") else None
-    inputs = [scenario.path, script.path if script else None]
+    inputs = [scenario.path, script.path if script else None, args.profile]
     interrupted = None
     with OutputSet(force=args.force, inputs=inputs) as outputs:
         csv_tmp = outputs.add(args.out)
@@ -100,6 +122,13 @@ def main(args) -> int:
         with World(scenario, gui=(kind == "gui")) as world:
             problem = build_problem(scenario, world=world)
             source = script or _source(kind, scenario, world)
+            assistant = None
+            if args.assist != "off":
+                from hfnav.sim.assist import AssistSettings, build_assistant
+
+                assistant = build_assistant(
+                    problem, AssistSettings(mode=args.assist), profile, source=str(args.profile)
+                )
             header = {
                 "scenario": scenario.name,
                 "scenario_file": str(scenario.path),
@@ -108,6 +137,8 @@ def main(args) -> int:
                 "physics_rate_hz": 240,
                 "seed": args.seed,
                 "input": source.describe(),
+                "assist": args.assist,
+                **({"assist_field": str(args.profile or "generic")} if args.assist == "blend" else {}),
                 "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; "
                 "v_mps m/s; omega_radps rad/s",
             }
@@ -128,13 +159,14 @@ def main(args) -> int:
                 log.log_map(problem.grid, problem.cspace)
                 log.log_scene(world.boxes)
                 log.log_chair_shape("teleop", scenario.chair)
-                log.send_blueprint(["teleop"])
+                log.send_blueprint(["teleop"], assist=assistant is not None)
+                columns = COLUMNS + (ASSIST_COLUMNS if assistant is not None else ())
                 try:
-                    with DemoWriter(csv_tmp, header) as writer:
+                    with DemoWriter(csv_tmp, header, columns) as writer:
                         result = teleop(
                             scenario, source, writer, world=world, start_xy_m=np.array(scenario.task.start_xy_m),
                             start_yaw_rad=scenario.task.start_yaw_rad, log=log, max_duration_s=args.max_duration_s,
-                            stop_at_goal=args.stop_at_goal, status=status,
+                            stop_at_goal=args.stop_at_goal, status=status, assistant=assistant,
                         )  # fmt: skip
                 except KeyboardInterrupt as exc:
                     interrupted = exc  # ends the recording; what was driven is kept

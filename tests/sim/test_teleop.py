@@ -23,9 +23,9 @@ def _env():
     return dict(os.environ)
 
 
-def teleop_argv(out, source: str) -> list[str]:
+def teleop_argv(out, source: str, *extra: str) -> list[str]:
     """The command line of a recording of the gallery scenario into ``out``."""
-    cmd = ["teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", source]
+    cmd = ["teleop", str(SCENARIOS / "gallery.toml"), "--out", str(out), "--input", source, *extra]
     return [sys.executable, "-m", "hfnav.tools.cli", *cmd]
 
 
@@ -51,12 +51,13 @@ def test_script_errors_name_file_and_line(tmp_path):
 
 
 @pytest.mark.slow
-def test_terminal_teleop_through_a_pty(tmp_path):
+@pytest.mark.parametrize("assist", ["off", "blend"])
+def test_terminal_teleop_through_a_pty(tmp_path, assist):
     out = tmp_path / "demo.csv"
     pid, fd = pty.fork()
     if pid == 0:  # the child: hfnav teleop on the pty's terminal
         os.chdir(ROOT)
-        os.execve(sys.executable, teleop_argv(out, "terminal"), _env())
+        os.execve(sys.executable, teleop_argv(out, "terminal", "--assist", assist), _env())
     try:
         deadline = time.time() + 60
         buf = b""
@@ -80,7 +81,16 @@ def test_terminal_teleop_through_a_pty(tmp_path):
         _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0
     rec = read_demo_csv(out)
-    assert rec.header["input"] == "terminal"
+    assert rec.header["input"] == "terminal" and rec.assist == assist
+    assert abs(rec.columns["v_mps"][-1]) < 0.02
+    if assist == "blend":
+        user, executed = rec.columns["v_user_mps"], rec.columns["v_executed_mps"]
+        assert user.max() == pytest.approx(0.5, abs=1e-6)
+        assert executed.max() <= 0.5 + 1e-6  # never faster than asked
+        assert rec.columns["assist_weight"].max() > 0.3  # it helped
+        stop = int(np.flatnonzero((user == 0) & (np.arange(len(user)) > np.argmax(user)))[0])
+        assert executed[stop] == 0.0 and rec.columns["omega_executed_radps"][stop] == 0.0  # a stop at once
+        return
     v_cmd = rec.columns["v_cmd_mps"]
     assert v_cmd.max() == pytest.approx(0.5, abs=1e-6)
     # The gallery start faces -y: five presses of w drive straight down the left wall, then stop.

@@ -122,3 +122,41 @@ def test_a_per_cell_profile_refuses_scenarios_of_different_maps(tmp_path):
     assert not out.exists()
     assert_bad_input(hfnav("learn", there, other, "--model", "cells-axis", "--out", out), "one scenario")
     assert_bad_input(hfnav("learn", there, "--model", "features", "--method", "paper", "--out", out), "cells-axis only")
+
+
+def test_an_assisted_recording_is_refused_as_a_demonstration_unless_accepted(tmp_path):
+    demo = "# hfnav demonstration\n# assist: blend\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,6.5,1.5,0\n2,7.5,2.5,0\n"
+    (tmp_path / "demo.csv").write_text(demo)
+    (tmp_path / "tiny.toml").write_text(GRID + '\n[[demos]]\nfile = "demo.csv"\n')
+    out = tmp_path / "p.npz"
+    proc = hfnav("learn", tmp_path / "tiny.toml", "--out", out)
+    assert_bad_input(proc, "demo.csv", "--assist blend", "--accept-assisted")
+    assert not out.exists()
+    proc = hfnav("learn", tmp_path / "tiny.toml", "--out", out, "--accept-assisted")
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" in proc.stderr and "--accept-assisted" in proc.stderr and out.exists()
+    (tmp_path / "demo.csv").write_text(demo.replace("blend", "off"))  # the user's own driving
+    assert hfnav("learn", tmp_path / "tiny.toml", "--out", tmp_path / "q.npz").returncode == 0
+
+
+@pytest.mark.slow
+def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
+    out = tmp_path / "e.json"
+    proc = hfnav("assist-eval", SCENARIOS / "gallery.toml", "--user", "tremor", "--starts", "2", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(out.read_text())
+    conditions = ("ideal", "unassisted", "safety", "blend-generic", "blend-learned")
+    assert tuple(report["summary"]) == conditions
+    assert len(report["episodes"]) == 2 * len(conditions)
+    by = {(e["start"], e["condition"]): e for e in report["episodes"]}
+    assert all(by[(k, "ideal")]["reached"] and by[(k, "ideal")]["collisions"] == 0 for k in range(2))
+    assert by[(0, "unassisted")]["mean_weight"] == 0.0 and by[(0, "blend-generic")]["mean_weight"] > 0.3
+    assert (
+        by[(0, "unassisted")]["hausdorff_to_demo_m"] is not None
+        and by[(1, "unassisted")]["hausdorff_to_demo_m"] is None
+    )
+    assert report["starts"][0]["xy_m"] == pytest.approx([0.75, 5.0], abs=1e-9)
+    # The same seed drives the same episodes.
+    again = tmp_path / "f.json"
+    hfnav("assist-eval", SCENARIOS / "gallery.toml", "--user", "tremor", "--starts", "2", "--out", again)
+    assert json.loads(again.read_text())["episodes"] == report["episodes"]

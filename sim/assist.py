@@ -1,0 +1,276 @@
+"""Shared control: the chair assists the person driving it, steered by a harmonic field.
+
+Pure logic (no PyBullet): the user's command and the chair's pose in, the command to execute out.
+
+Modes (``AssistSettings.mode``)
+-------------------------------
+``off``     the user's command, unchanged.
+``safety``  a minimal-intervention filter: the autonomous tracker's footprint check
+            (:func:`hfnav.sim.controller.checked_command`) applied to the user's command with
+            only the hard ``footprint_margin_m``. A command whose footprint, rolled out over
+            ``check_horizon_s``, keeps that margin passes unchanged; otherwise the nearest
+            command that does (slower, or turned) is executed, or a stop.
+``blend``   linear policy blending (Dragan & Srinivasa, "A policy-blending formalism for shared
+            control", IJRR 2013), then the footprint check with the tracker's comfort margin::
+
+                executed = alpha * assist + (1 - alpha) * user
+                alpha    = max_weight * confidence * agreement
+
+            ``assist`` is the field-tracking controller (the autonomous
+            :class:`~hfnav.sim.controller.PathTracker`) toward the most probable goal, on the
+            generic field or on the user's learned profile, capped at the user's own speed.
+            ``confidence`` is the intent filter's certainty (0 for a uniform belief, 1 for one
+            goal). ``agreement`` is ``exp(-(dpsi_lp / agreement_rad)^2)``, where ``dpsi`` is the
+            difference between the headings the two commands reach in ``agreement_horizon_s``
+            (clipped to +-pi; +-pi while the assist would turn on the spot) and ``dpsi_lp``
+            its low-pass filter with time constant ``agreement_time_s``. Zero-mean errors (tremor, overshoot) average
+            out and keep the assist; a user who steers persistently elsewhere (another door,
+            another goal) takes the command back within about a second.
+
+Authority, in every mode: a stop (the user's command within ``still_mps`` and ``still_radps``)
+is executed at once and the assist never moves the chair while the user commands nothing; the
+assist never reverses unless the user does; it never drives faster than the user asks.
+
+Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
+Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
+``b <- (1 - e) b + e / N`` with ``e = switch_per_s * dt_s`` (a user may change their mind), then
+is multiplied by the likelihood of the user's command, a von Mises density on its heading::
+
+    p(u | g) ~ exp(kappa * cos(psi_u - theta_g(x)))
+
+``psi_u = yaw + omega_u * intent_horizon_s`` is the heading the user is turning to and
+``theta_g(x)`` the direction of travel toward ``g`` at the chair's cell
+(:func:`hfnav.planner.travel.travel_frame`). While the user stands still or reverses the
+likelihood is flat. Candidates are the scenario's goals; with one goal the belief is certain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hfnav.planner.policy import UnreachableError, descent_directions
+from hfnav.planner.travel import travel_frame
+from hfnav.sim.controller import (
+    PathTracker,
+    check_clearance,
+    checked_command,
+    footprint_offsets_m,
+    obstacle_clearance,
+)
+
+__all__ = [
+    "ASSIST_MODES",
+    "AssistSettings",
+    "AssistStep",
+    "Assistant",
+    "GoalBelief",
+    "build_assistant",
+    "candidate_fields",
+]
+
+ASSIST_MODES = ("off", "safety", "blend")
+
+
+@dataclass(frozen=True)
+class AssistSettings:
+    """Tuning of the shared controller (SI units, radians). See the module docstring."""
+
+    mode: str = "off"
+    max_weight: float = 0.85
+    agreement_rad: float = 0.6
+    agreement_time_s: float = 0.4
+    agreement_horizon_s: float = 1.0
+    intent_horizon_s: float = 0.5
+    intent_kappa: float = 2.0
+    switch_per_s: float = 0.3
+    still_mps: float = 0.02
+    still_radps: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.mode not in ASSIST_MODES:
+            raise ValueError(f"assist mode must be one of {', '.join(ASSIST_MODES)}, got {self.mode!r}")
+        if not 0.0 <= self.max_weight <= 1.0:
+            raise ValueError("max_weight must be in [0, 1]")
+        for name in ("agreement_rad", "agreement_time_s", "agreement_horizon_s", "intent_horizon_s", "intent_kappa"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if not self.switch_per_s >= 0:
+            raise ValueError("switch_per_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class AssistStep:
+    """One tick of shared control: commands ``(v_mps, omega_radps)``, the arbitration weight
+    (0: all user, 1: all assist), the belief over the candidate goals (N,) and the goal assisted."""
+
+    user: tuple[float, float]
+    assist: tuple[float, float]
+    executed: tuple[float, float]
+    weight: float
+    belief: np.ndarray
+    goal_index: int
+
+
+class GoalBelief:
+    """The intent filter of the module docstring over the candidate goals of ``frames``.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The C-space the frames live on.
+    frames : list of ndarray (2, rows, cols)
+        Unit directions of travel toward each candidate goal.
+    settings : AssistSettings
+    """
+
+    def __init__(self, grid, frames: list[np.ndarray], settings: AssistSettings):
+        self.grid, self.frames, self.settings = grid, frames, settings
+        self.belief = np.full(len(frames), 1.0 / len(frames))
+
+    def update(self, xy_m: np.ndarray, yaw_rad: float, user: tuple[float, float], dt_s: float) -> np.ndarray:
+        """Advance the belief by one tick of ``dt_s`` seconds; returns it (N,)."""
+        s, n = self.settings, len(self.frames)
+        eps = min(1.0, s.switch_per_s * dt_s)
+        b = (1.0 - eps) * self.belief + eps / n
+        i, j = (int(v) for v in self.grid.xy_m_to_ij(np.asarray(xy_m, float)))
+        if user[0] > s.still_mps and self.grid.contains_ij((i, j)):
+            psi = yaw_rad + user[1] * s.intent_horizon_s
+            d = np.array([f[:, i, j] for f in self.frames])  # (N, 2)
+            moving = np.hypot(d[:, 0], d[:, 1]) > 0.5  # zero at obstacles and unconnected cells
+            if moving.all():
+                theta = np.arctan2(d[:, 1], d[:, 0])
+                log_lik = s.intent_kappa * np.cos(psi - theta)
+                b = b * np.exp(log_lik - log_lik.max())
+        self.belief = b / b.sum()
+        return self.belief
+
+    @property
+    def confidence(self) -> float:
+        """0 for a uniform belief, 1 when one goal holds it all."""
+        n = len(self.belief)
+        return 1.0 if n == 1 else float((self.belief.max() - 1.0 / n) / (1.0 - 1.0 / n))
+
+
+class Assistant:
+    """Shared control for one drive on a planning problem.
+
+    Parameters
+    ----------
+    problem : sim.planning.PlanningProblem
+    fields : list of HarmonicField
+        The field toward each candidate goal (generic, or from the user's profile); their
+        goals are ``goals_xy_m``.
+    goals_xy_m : ndarray (N, 2)
+    settings : AssistSettings
+    """
+
+    def __init__(self, problem, fields, goals_xy_m, settings: AssistSettings):
+        sc = problem.scenario
+        self.problem, self.fields, self.settings = problem, list(fields), settings
+        self.goals_xy_m = np.asarray(goals_xy_m, float).reshape(-1, 2)
+        if len(self.fields) != len(self.goals_xy_m):
+            raise ValueError("one field per candidate goal")
+        self.ctl, self.params = sc.controller, sc.chair
+        self.offsets = footprint_offsets_m(self.params.length_m, self.params.width_m)
+        self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only)
+        self.check = check_clearance(problem.grid, self.ctl, border=sc.grid_only)
+        self.accel = (self.params.max_accel_mps2, self.params.max_yaw_accel_radps2)
+        self.belief = GoalBelief(
+            problem.cspace, [travel_frame(problem.cspace.occupied, f.goal) for f in self.fields], settings
+        )
+        self.directions = [descent_directions(f) for f in self.fields]
+        self.dpsi_lp = 0.0
+        self.tracker: PathTracker | None = None
+        self.tracked = -1
+
+    def footprint_clearance_m(self, xy_m, yaw_rad: float) -> float:
+        """The chair footprint's distance to the nearest obstacle at a pose, metres."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        return float(self.clearance(np.asarray(xy_m, float) + self.offsets @ np.array([[c, s], [-s, c]])).min())
+
+    def _plan(self, k: int, xy_m: np.ndarray) -> None:
+        from hfnav.sim.episode import plan_path_xy_m
+
+        try:
+            path = plan_path_xy_m(self.problem, self.fields[k], xy_m, self.directions[k])
+        except (UnreachableError, ValueError):
+            return  # off the reachable set for a moment: keep the old path
+        if self.tracker is None:
+            self.tracker = PathTracker(
+                path, self.ctl, max_speed_mps=self.params.max_speed_mps,
+                goal_radius_m=self.problem.scenario.task.goal_radius_m, accel_limits=self.accel,
+            )  # fmt: skip
+        else:
+            self.tracker.set_path(path)
+            self.tracker.stopped = False
+        self.tracked = k
+
+    def _assist_command(self, xy_m, yaw_rad, now_m, user, current) -> tuple[float, float]:
+        k = int(np.argmax(self.belief.belief))
+        if k != self.tracked or self.tracker is None or self.tracker.deviation_m(xy_m) > self.ctl.replan_deviation_m:
+            self._plan(k, xy_m)
+        if self.tracker is None:
+            return user
+        self.tracker.max_speed_mps = max(abs(user[0]), 0.0)
+        return self.tracker.command(xy_m, yaw_rad, now_m, current=current)
+
+    def step(
+        self, xy_m, yaw_rad: float, user: tuple[float, float], *, now_m: float, current, dt_s: float
+    ) -> AssistStep:
+        """One control tick. ``now_m`` is the footprint's clearance at this pose, ``current`` the
+        command being applied, ``user`` the user's ``(v_mps, omega_radps)``."""
+        s = self.settings
+        xy_m = np.asarray(xy_m, float)
+        user = (float(user[0]), float(user[1]))
+        belief = self.belief.update(xy_m, yaw_rad, user, dt_s)
+        goal = int(np.argmax(belief))
+        if s.mode == "off":
+            return AssistStep(user, user, user, 0.0, belief.copy(), goal)
+        if abs(user[0]) <= s.still_mps and abs(user[1]) <= s.still_radps:
+            return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), goal)
+        assist, weight, comfort = user, 0.0, self.ctl.footprint_margin_m
+        if s.mode == "blend" and user[0] > s.still_mps:
+            assist = self._assist_command(xy_m, yaw_rad, now_m, user, current)
+            # Clipped, not wrapped: turning a full circle apart is as far apart as it gets.
+            dpsi = min(max((assist[1] - user[1]) * s.agreement_horizon_s, -math.pi), math.pi)
+            if assist[0] <= 0:  # it would turn on the spot: as far apart as it gets, on the side it was
+                dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
+            self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi - self.dpsi_lp)
+            agreement = math.exp(-((self.dpsi_lp / s.agreement_rad) ** 2))
+            weight = s.max_weight * self.belief.confidence * agreement
+            comfort = self.ctl.comfort_margin_m
+        v = weight * assist[0] + (1.0 - weight) * user[0]
+        omega = weight * assist[1] + (1.0 - weight) * user[1]
+        if self.ctl.footprint_check:
+            v, omega = checked_command(
+                self.ctl, xy_m, yaw_rad, v, omega, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
+                current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
+            )  # fmt: skip
+        return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal)
+
+
+def candidate_fields(problem, profile=None, *, source: str = "profile") -> tuple[np.ndarray, list]:
+    """The candidate goals (N, 2) of a problem (its goal cells) and the field toward each one:
+    generic, or with the ``profile``'s parameters for that goal."""
+    from hfnav.planner.field import solve_field
+
+    goals = np.asarray(problem.goal_xy_m, float).reshape(-1, 2)
+    fields = []
+    for xy in goals:
+        goal = problem.with_goal(xy).goal
+        params = None
+        if profile is not None:
+            params = profile.params_for(
+                problem.cspace, goal, source=source, direction=travel_frame(problem.cspace.occupied, goal)
+            )
+        fields.append(solve_field(problem.cspace.occupied, goal, params))
+    return goals, fields
+
+
+def build_assistant(problem, settings: AssistSettings, profile=None, *, source: str = "profile") -> Assistant:
+    """An :class:`Assistant` on ``problem``, over its goals, on the generic field or ``profile``'s."""
+    goals, fields = candidate_fields(problem, profile, source=source)
+    return Assistant(problem, fields, goals, settings)

@@ -1,0 +1,152 @@
+"""Shared control: the user's authority, the intent filter, the safety filter and the blend."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hfnav.sim.assist import AssistSettings, build_assistant
+from hfnav.sim.controller import check_clearance, footprint_offsets_m, rollout_clearance
+from hfnav.sim.planning import build_problem
+from hfnav.sim.scenario import load_scenario
+
+ROOM = """name = "room"
+[scene]
+wall_height_m = 1.0
+[[scene.walls]]
+from_xy_m = [0, 0]
+to_xy_m = [10, 0]
+thickness_m = 0.15
+[[scene.walls]]
+from_xy_m = [10, 0]
+to_xy_m = [10, 6]
+thickness_m = 0.15
+[[scene.walls]]
+from_xy_m = [10, 6]
+to_xy_m = [0, 6]
+thickness_m = 0.15
+[[scene.walls]]
+from_xy_m = [0, 6]
+to_xy_m = [0, 0]
+thickness_m = 0.15
+[grid]
+resolution_m = 0.1
+[task]
+start_xy_m = [1.5, 3.0]
+start_yaw_rad = 0.0
+goal_xy_m = GOALS
+"""
+
+
+@pytest.fixture(scope="module")
+def two_goals(tmp_path_factory):
+    path = tmp_path_factory.mktemp("room") / "room.toml"
+    path.write_text(ROOM.replace("GOALS", "[[9.0, 1.2], [9.0, 4.8]]"))
+    return build_problem(load_scenario(path))
+
+
+@pytest.fixture(scope="module")
+def one_goal(tmp_path_factory):
+    path = tmp_path_factory.mktemp("room1") / "room.toml"
+    path.write_text(ROOM.replace("GOALS", "[9.0, 3.0]"))
+    return build_problem(load_scenario(path))
+
+
+def _drive(assistant, xy, yaw, user_fn, seconds, dt=1 / 30):
+    """Kinematic unicycle driven by the executed command; the steps, one per tick."""
+    xy, steps, current = np.array(xy, float), [], (0.0, 0.0)
+    for k in range(int(round(seconds / dt))):
+        user = user_fn(k * dt, xy, yaw)
+        now = assistant.footprint_clearance_m(xy, yaw)
+        step = assistant.step(xy, yaw, user, now_m=now, current=current, dt_s=dt)
+        v, w = step.executed
+        xy = xy + v * dt * np.array([math.cos(yaw + 0.5 * w * dt), math.sin(yaw + 0.5 * w * dt)])
+        yaw = yaw + w * dt
+        current = step.executed
+        steps.append((step, xy.copy(), yaw))
+    return steps
+
+
+def _toward(goal_xy, speed=0.6):
+    def user(t, xy, yaw):
+        want = math.atan2(goal_xy[1] - xy[1], goal_xy[0] - xy[0])
+        return speed, 2.0 * math.atan2(math.sin(want - yaw), math.cos(want - yaw))
+
+    return user
+
+
+@pytest.mark.parametrize("mode", ["off", "safety", "blend"])
+def test_a_stop_is_obeyed_at_once_and_nothing_moves_without_a_command(two_goals, mode):
+    assistant = build_assistant(two_goals, AssistSettings(mode=mode))
+    rng = np.random.default_rng(3)
+    free = two_goals.cspace.ij_to_xy_m(np.argwhere(~two_goals.cspace.occupied))
+    for k in range(40):
+        xy, yaw = free[rng.integers(len(free))], float(rng.uniform(-np.pi, np.pi))
+        now = assistant.footprint_clearance_m(xy, yaw)
+        if k % 2:  # drive a little first, so the filter has a history
+            assistant.step(xy, yaw, (0.6, 0.3), now_m=now, current=(0.6, 0.3), dt_s=1 / 30)
+        step = assistant.step(xy, yaw, (0.0, 0.0), now_m=now, current=(0.5, 0.2), dt_s=1 / 30)
+        assert step.executed == (0.0, 0.0) and step.weight == 0.0
+        assert np.isclose(step.belief.sum(), 1.0) and (step.belief > 0).all()
+
+
+def test_the_belief_finds_the_goal_headed_for_and_follows_a_change_of_mind(two_goals):
+    assistant = build_assistant(two_goals, AssistSettings(mode="off"))
+    north, south = (
+        two_goals.goal_xy_m[np.argmax(two_goals.goal_xy_m[:, 1])],
+        two_goals.goal_xy_m[np.argmin(two_goals.goal_xy_m[:, 1])],
+    )
+    k_north = int(np.argmax(two_goals.goal_xy_m[:, 1]))
+    steps = _drive(assistant, (1.5, 3.0), 0.0, _toward(north), 3.0)
+    assert steps[-1][0].belief[k_north] > 0.9
+    _, xy, yaw = steps[-1]
+    steps = _drive(assistant, xy, yaw, _toward(south), 3.0)
+    flipped = [k for k, (s, _, _) in enumerate(steps) if s.belief[1 - k_north] > 0.5]
+    assert flipped and flipped[0] / 30 < 2.5  # seconds to change its mind
+
+
+def test_a_sustained_turn_elsewhere_is_followed_within_a_second(one_goal):
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.5, 3.0), 0.0, _toward(one_goal.goal_xy_m[0]), 2.0)
+    assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.6  # agreeing, it assists
+    _, xy, yaw = steps[-1]
+    turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.8), 1.5)
+    after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on
+    assert min(after) > 0.85 * 0.8
+
+
+def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
+    assistant = build_assistant(one_goal, AssistSettings(mode="safety"))
+    xy, yaw = np.array([4.0, 3.0]), 0.0
+    step = assistant.step(xy, yaw, (0.6, 0.2), now_m=assistant.footprint_clearance_m(xy, yaw), current=(0.6, 0.2),
+                          dt_s=1 / 30)  # fmt: skip
+    assert step.executed == (0.6, 0.2)  # minimal intervention: nothing to do here
+    sc, ctl = one_goal.scenario, one_goal.scenario.controller
+    offsets = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
+    check = check_clearance(one_goal.grid, ctl, border=False)
+    accel = (sc.chair.max_accel_mps2, sc.chair.max_yaw_accel_radps2)
+    for x in (8.6, 8.8, 9.0):  # facing the east wall, close
+        xy = np.array([x, 3.0])
+        now = assistant.footprint_clearance_m(xy, 0.0)
+        step = assistant.step(xy, 0.0, (0.8, 0.0), now_m=now, current=(0.3, 0.0), dt_s=1 / 30)
+        assert step.executed != (0.8, 0.0)
+        kept = rollout_clearance(
+            ctl, xy, 0.0, np.array([step.executed]), check, offsets, current=(0.3, 0.0), accel_limits=accel
+        )[0]
+        assert kept >= min(ctl.footprint_margin_m, now) - 1e-9
+        assert step.executed[0] >= 0.0  # the assist never reverses for a user who does not
+
+
+def test_blend_never_drives_faster_than_asked(two_goals):
+    assistant = build_assistant(two_goals, AssistSettings(mode="blend"))
+    rng = np.random.default_rng(5)
+    xy, yaw = np.array([1.5, 3.0]), 0.0
+    for _ in range(200):
+        user = (float(rng.uniform(0.0, 0.8)), float(rng.uniform(-1.0, 1.0)))
+        now = assistant.footprint_clearance_m(xy, yaw)
+        step = assistant.step(xy, yaw, user, now_m=now, current=user, dt_s=1 / 30)
+        assert 0.0 <= step.executed[0] <= user[0] + 1e-12
+        v, w = step.executed
+        xy, yaw = xy + v / 30 * np.array([math.cos(yaw), math.sin(yaw)]), yaw + w / 30
