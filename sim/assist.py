@@ -201,7 +201,7 @@ class Assistant:
         if self.tracker is None:
             self.tracker = PathTracker(
                 path, self.ctl, max_speed_mps=self.params.max_speed_mps,
-                goal_radius_m=self.problem.scenario.task.goal_radius_m, accel_limits=self.accel,
+                goal_radius_m=0.5 * self.problem.scenario.task.goal_radius_m, accel_limits=self.accel,
             )  # fmt: skip
         else:
             self.tracker.set_path(path)
@@ -210,7 +210,16 @@ class Assistant:
 
     def _assist_command(self, xy_m, yaw_rad, now_m, user, current) -> tuple[float, float]:
         k = int(np.argmax(self.belief.belief))
-        if k != self.tracked or self.tracker is None or self.tracker.deviation_m(xy_m) > self.ctl.replan_deviation_m:
+        # It aims at half the goal radius, so the drive ends inside it; stopped short of the goal
+        # (the user drove on), it takes up the way again.
+        stale = self.tracker is not None and (
+            self.tracker.deviation_m(xy_m) > self.ctl.replan_deviation_m
+            or (
+                self.tracker.stopped
+                and self.problem.distance_to_goal_m(xy_m) > self.problem.scenario.task.goal_radius_m
+            )
+        )
+        if k != self.tracked or self.tracker is None or stale:
             self._plan(k, xy_m)
         if self.tracker is None:
             return user

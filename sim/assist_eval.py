@@ -1,7 +1,9 @@
 """Evaluating shared control with simulated drivers (``hfnav assist-eval`` and the bench).
 
 For each start, one simulated driver (:mod:`hfnav.sim.users`, seeded per start so every
-condition meets the same tremor, the same bias) drives the same scene under each condition:
+condition meets the same tremor, the same bias) drives the same scene under each condition. The
+driver drives their own way: along the field of their learned profile when there is one (the
+model of how this user drives), else the generic field.
 
 ``ideal``          the ideal driver, unassisted: the reference time
 ``unassisted``     the impaired driver, assist off
@@ -39,9 +41,10 @@ __all__ = ["CONDITIONS", "drive_simulated", "evaluate_users", "summarize"]
 CONDITIONS = ("ideal", "unassisted", "safety", "blend-generic", "blend-learned")
 
 
-def drive_simulated(problem, field, user, start, *, assistant=None, timeout_s: float, demo_xy_m=None) -> dict:
+def drive_simulated(problem, user, start, *, assistant=None, timeout_s: float, demo_xy_m=None) -> dict:
     """One drive of ``user`` from ``start`` ``(xy_m, yaw_rad)`` through ``assistant`` (one in
-    mode "off" for an unassisted drive, so the user's command is recorded alike); its metrics."""
+    mode "off" for an unassisted drive, so the user's command is recorded alike); its metrics,
+    and its path as ``xy_m`` (n, 2)."""
     from hfnav.sim.world import World
 
     sc = problem.scenario
@@ -67,6 +70,7 @@ def drive_simulated(problem, field, user, start, *, assistant=None, timeout_s: f
         "disagreement": round(float(differs.mean()), 4),
         "hausdorff_to_demo_m": None if demo_xy_m is None else round(hausdorff(xy, demo_xy_m, spacing=0.02), 4),
         "mean_weight": round(float(tr["assist_weight"].mean()), 4),
+        "xy_m": xy,
     }
 
 
@@ -83,14 +87,21 @@ def evaluate_users(
     settings: AssistSettings | None = None,
     timeout_s: float | None = None,
     progress=None,
+    keep_paths: bool = False,
 ) -> list[dict]:
     """Every condition of the module docstring from every start ``(xy_m, yaw_rad)``; one row per
     episode. Start ``k``'s driver draws from ``numpy.random.default_rng([seed, k])``. The first
-    start is scored against ``demo_xy_m`` when given. ``blend-learned`` needs ``profile``."""
+    start is scored against ``demo_xy_m`` when given. ``blend-learned`` needs ``profile``.
+    ``keep_paths`` keeps each driven path (n, 2) in its row as ``xy_m``."""
     from hfnav.planner.field import solve_field
+    from hfnav.planner.travel import travel_frame
 
     base = settings or AssistSettings()
-    generic = solve_field(problem.cspace.occupied, problem.goal)
+    occ, goal = problem.cspace.occupied, problem.goal
+    # The driver drives their own way: their learned profile's field where there is one.
+    way = solve_field(occ, goal)
+    if profile is not None:
+        way = solve_field(occ, goal, profile.params_for(problem.cspace, goal, direction=travel_frame(occ, goal)))
     timeout_s = float(timeout_s or problem.scenario.task.timeout_s)
     assisted = {"ideal": ("off", None), "unassisted": ("off", None)}
     for cond in conditions:
@@ -106,14 +117,17 @@ def evaluate_users(
     for k, start in enumerate(starts):
         for cond in conditions:
             model = "ideal" if cond == "ideal" else user
-            driver = make_user(problem, generic, model, severity, np.random.default_rng([seed, k]))
+            driver = make_user(problem, way, model, severity, np.random.default_rng([seed, k]))
             mode, prof = assisted[cond]
             assistant = build_assistant(problem, replace(base, mode=mode), prof)
             row = drive_simulated(
-                problem, generic, driver, start, assistant=assistant, timeout_s=timeout_s,
+                problem, driver, start, assistant=assistant, timeout_s=timeout_s,
                 demo_xy_m=demo_xy_m if k == 0 else None,
             )  # fmt: skip
+            xy = row.pop("xy_m")
             rows.append({"start": k, "condition": cond, "user": user, "severity": severity, **row})
+            if keep_paths:
+                rows[-1]["xy_m"] = xy
             if progress is not None:
                 progress(len(rows), len(starts) * len(conditions))
     return rows

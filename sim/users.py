@@ -11,10 +11,10 @@ impairment; at 0 every model is the ideal driver (``switch`` still quantised, at
             from 3-6 Hz with random phases, scaled to an RMS of ``1.5 S`` rad/s (essential and
             parkinsonian tremor lie in 3-12 Hz; the wheelchair joystick passes the low end).
 ``delay``   a slow reaction: the driver acts on what they saw ``0.3 + 0.7 S`` seconds ago.
-``switch``  coarse switch input, as with sip-and-puff or a head array: four commands (forward at
-            ``cruise_mps``, forward-left and forward-right at half speed and 0.8 rad/s, stop),
-            chosen from what the driver saw ``0.2 + 0.6 S`` s ago and held for at least
-            ``0.2 + 0.3 S`` s.
+``switch``  coarse switch input, as with sip-and-puff or a head array: six commands (forward at
+            ``cruise_mps``; forward-left and forward-right at half speed and 0.6 rad/s; left and
+            right on the spot at 0.8 rad/s; stop), chosen from what the driver saw
+            ``0.2 + 0.6 S`` s ago and held for at least ``0.2 + 0.3 S`` s.
 ``drift``   fatigue: the turn-rate gain falls to ``1 - 0.6 S`` over 15 s while a bias of
             ``0.35 S`` rad/s (a random side) builds up over 10 s.
 
@@ -143,8 +143,10 @@ class SimulatedUser:
             wanted = (0.0, 0.0)
         elif abs(omega) < 0.3:
             wanted = (cruise, 0.0)
+        elif v >= 0.5 * cruise:
+            wanted = (0.5 * cruise, math.copysign(0.6, omega))
         else:
-            wanted = (0.5 * cruise, math.copysign(0.8, omega))
+            wanted = (0.0, math.copysign(0.8, omega))
         if wanted != self.held[:2] and t_s - self.held[2] >= self.hold_s:
             self.held = (*wanted, t_s)
         return self.held[0], self.held[1]

@@ -4,8 +4,9 @@ Sections (JSON keys): ``machine``, ``learner`` (the paper's four experiments, bo
 ``learner_scale`` (indoor grids of about 50^2 to 200^2 cells), ``solver`` (synthetic and epic
 maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller time
 per tick, random-start reach rates), ``transfer`` (every pair, variant and method of
-``scenarios/transfer/pairs.toml``) and ``profile_safety`` (every shipped profile on random start
-and goal pairs). Timings are medians: of 5 runs on maps up
+``scenarios/transfer/pairs.toml``), ``profile_safety`` (every shipped profile on random start
+and goal pairs), ``transfer_selection``, ``occupancy``, ``static_pieces`` and ``assist`` (shared
+control with simulated impaired drivers, every shipped scene). Timings are medians: of 5 runs on maps up
 to 20,000 cells, of 3 for direct solves under 15 s, one run otherwise (SOR runs to its budget);
 ratios compare methods from this run. Every random choice (synthetic maps, random starts) comes
 from ``--seed``: section ``k`` draws from ``numpy.random.default_rng([seed, k])``.
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hfnav.tools import bench_assist as assist
 from hfnav.tools import bench_floorplans as floorplans
 from hfnav.tools import bench_sections as sections
 from hfnav.tools.common import InputError, seed
@@ -32,13 +34,19 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE.json", help="results; FILE.md gets the tables")
     p.add_argument("--seed", type=seed, default=0, help="seed of the synthetic maps and random starts")
     p.add_argument("--force", action="store_true", help="overwrite existing FILE.json and FILE.md")
-    p.add_argument("--figures", type=Path, metavar="DIR", help="also draw the README's transfer figure into DIR")
+    p.add_argument(
+        "--figures",
+        type=Path,
+        metavar="DIR",
+        help="also draw the README's transfer and shared-control figures into DIR",
+    )
 
 
 def main(args) -> int:
     with OutputSet(force=args.force) as outputs:
         out, md = outputs.add(args.out), outputs.add(args.out.with_suffix(".md"))
         figure = outputs.add(args.figures / "transfer_keep_right.png") if args.figures else None
+        assist_png = outputs.add(args.figures / "assist_apartment.png") if args.figures else None
         result = run_bench(args.quick, args.seed, say=lambda msg: print(msg, flush=True))
         write_json(out, result)
         text = markdown(result)
@@ -47,6 +55,8 @@ def main(args) -> int:
             raise InputError(
                 "--figures: the transfer section drew no keep_right return trip or rotation (with --quick?)"
             )
+        if assist_png is not None:
+            assist.assist_figure(assist_png, seed=args.seed)
     print(text)
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
     return 0
@@ -66,6 +76,7 @@ SECTIONS = (
     ),
     ("occupancy", "occupancy: obstacles lost at coarser resolutions", floorplans.bench_occupancy),
     ("static_pieces", "physics and rays against the number of static pieces", floorplans.bench_static_pieces),
+    ("assist", "shared control: simulated impaired drivers on the shipped scenes", assist.bench_assist),
 )
 
 
@@ -163,6 +174,7 @@ def markdown(result: dict) -> str:
         )
     lines += transfer_markdown(result)
     lines += floorplans.markdown(result)
+    lines += assist.markdown(result)
     return "\n".join(lines) + "\n"
 
 

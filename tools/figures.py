@@ -140,7 +140,8 @@ def drives_figure(path, panels: list[dict], *, title: str = "") -> Path:
     """Driven paths of several methods beside a held-out demonstration, one panel per case.
 
     Each panel dict has ``title``, ``problem`` (its C-space and grid are drawn), ``demo`` (n, 2)
-    and ``drives``: a dict of method label -> driven path (m, 2), in world metres.
+    and ``drives``: a dict of method label -> driven path (m, 2), in world metres; optionally
+    ``demo_label`` (default "held-out demonstration") and ``notes``: label -> legend suffix.
     """
     plt = _plt()
     n = len(panels)
@@ -151,6 +152,10 @@ def drives_figure(path, panels: list[dict], *, title: str = "") -> Path:
         "transfer": "#cc0000",
         "cells": "#8e44ad",
         "cells_axis": "#7f8c8d",
+        "unassisted": "#7f8c8d",
+        "safety": "#e69138",
+        "blend-generic": "#3c78d8",
+        "blend-learned": "#cc0000",
     }
     for ax, panel in zip(axes[0], panels, strict=True):
         problem = panel["problem"]
@@ -161,9 +166,11 @@ def drives_figure(path, panels: list[dict], *, title: str = "") -> Path:
         ax.imshow(shade, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=2.4, interpolation="nearest")
         _draw_unknown(ax, grid, extent)
         demo = panel["demo"]
-        ax.plot(demo[:, 0], demo[:, 1], color="#2ca02c", lw=3.0, ls="--", label="held-out demonstration")
+        demo_label = panel.get("demo_label", "held-out demonstration")
+        ax.plot(demo[:, 0], demo[:, 1], color="#2ca02c", lw=3.0, ls="--", label=demo_label)
+        notes = panel.get("notes", {})
         for label, xy in panel["drives"].items():
-            ax.plot(xy[:, 0], xy[:, 1], color=colours.get(label, "k"), lw=1.8, label=label)
+            ax.plot(xy[:, 0], xy[:, 1], color=colours.get(label, "k"), lw=1.8, label=label + notes.get(label, ""))
         ax.plot(*problem.goal_xy_m.T, "k*", ms=12)
         ax.plot(*demo[0], "ko", ms=6)
         ax.set_title(panel["title"])

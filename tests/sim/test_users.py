@@ -21,6 +21,9 @@ def gallery():
     return problem, solve_field(problem.cspace.occupied, problem.goal)
 
 
+SWITCH = {(0.0, 0.0), (0.6, 0.0), (0.3, 0.6), (0.3, -0.6), (0.0, 0.8), (0.0, -0.8)}
+
+
 def _state(xy, yaw):
     return ChairState(np.asarray(xy, float), yaw, np.asarray(xy, float), yaw, 0.0, 0.0, np.zeros(2), 0.0)
 
@@ -42,7 +45,7 @@ def test_severity_zero_is_the_ideal_driver(gallery, model):
     ideal = _commands(make_user(problem, field, "ideal", 1.0, np.random.default_rng(0)), poses)
     zero = _commands(SimulatedUser(problem, field, model, 0.0, np.random.default_rng(0)), poses)
     if model == "switch":  # still coarse: the ideal command quantised, at once
-        assert set(map(tuple, zero.round(6))) <= {(0.0, 0.0), (0.6, 0.0), (0.3, 0.8), (0.3, -0.8)}
+        assert set(map(tuple, zero.round(6))) <= SWITCH
     else:
         np.testing.assert_allclose(zero, ideal, atol=1e-12)
 
@@ -73,7 +76,7 @@ def test_delay_acts_on_what_was_seen_a_reaction_time_ago(gallery):
         assert k / 30 - lag_s - 1 / 30 - 1e-9 <= seen_t <= max(k / 30 - lag_s, 0.0) + 1e-9
 
 
-def test_switch_input_holds_each_of_four_commands(gallery):
+def test_switch_input_holds_each_of_six_commands(gallery):
     problem, field = gallery
     rng = np.random.default_rng(2)
     poses = [
@@ -81,7 +84,7 @@ def test_switch_input_holds_each_of_four_commands(gallery):
     ]
     user = SimulatedUser(problem, field, "switch", 1.0, np.random.default_rng(0))
     cmds = _commands(user, poses)
-    assert set(map(tuple, cmds.round(6))) <= {(0.0, 0.0), (0.6, 0.0), (0.3, 0.8), (0.3, -0.8)}
+    assert set(map(tuple, cmds.round(6))) <= SWITCH
     changes = np.flatnonzero(np.any(np.diff(cmds, axis=0) != 0, axis=1)) + 1
     assert len(changes) > 3
     assert np.diff(changes).min() / 30 >= 0.2 + 0.3 * 1.0 - 1e-9

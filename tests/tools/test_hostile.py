@@ -148,6 +148,12 @@ def teleop_tiny(*extra: str):
     return lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.csv", *extra]
 
 
+def assist_eval(t: Path, *extra: str):
+    """``hfnav assist-eval`` on the shared tiny scenario into ``<tmp>/out/e.json``."""
+    argv = ["assist-eval", t / "tiny.toml", "--out", t / "out" / "e.json", *extra]
+    return argv if "--user" in extra else [*argv, "--user", "tremor"]
+
+
 # Each case: (id, a function of the temporary folder returning argv, words the one line must hold).
 CASES = [
     # -- output names and overwrites --------------------------------------------------------
@@ -434,6 +440,30 @@ CASES = [
         ["display"],
     ),
     ("terminal without a terminal", teleop_tiny(), ["terminal"]),
+    ("assist mode unknown", teleop_tiny("--input", "script:x", "--assist", "auto"), ["--assist", "blend"]),
+    (
+        "profile without blend",
+        teleop_tiny("--input", "script:x", "--assist", "safety", "--profile", "p.npz"),
+        ["--assist blend"],
+    ),
+    (
+        "assist profile missing",
+        teleop_tiny("--input", "script:x", "--assist", "blend", "--profile", "no.npz"),
+        ["no.npz"],
+    ),
+    (
+        "assist profile is a FIFO",
+        lambda t: teleop_tiny("--input", "script:x", "--assist", "blend", "--profile", t / "fifo")(t),
+        ["FIFO"],
+    ),
+    ("assist-eval severity 2", lambda t: assist_eval(t, "--severity", "2"), ["--severity", "between 0 and 1"]),
+    ("assist-eval severity nan", lambda t: assist_eval(t, "--severity", "nan"), ["--severity", "finite"]),
+    ("assist-eval 0 starts", lambda t: assist_eval(t, "--starts", "0"), ["--starts"]),
+    ("assist-eval a million starts", lambda t: assist_eval(t, "--starts", "1000000"), ["--starts", "at most"]),
+    ("assist-eval unknown driver", lambda t: assist_eval(t, "--user", "sleepy"), ["--user"]),
+    ("assist-eval ideal driver", lambda t: assist_eval(t, "--user", "ideal"), ["--user"]),
+    ("assist-eval output exists", existing("out/e.json", lambda t: assist_eval(t)), ["exists", "--force"]),
+    ("assist-eval corrupt profile", lambda t: assist_eval(t, "--profile", t / "binary.yaml"), ["binary.yaml"]),
     (
         "bad --live address",
         teleop_tiny("--input", "script:x", "--live", "nonsense"),
