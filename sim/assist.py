@@ -31,6 +31,14 @@ Authority, in every mode: a stop (the user's command within ``still_mps`` and ``
 is executed at once and the assist never moves the chair while the user commands nothing; the
 assist never reverses unless the user does; it never drives faster than the user asks.
 
+The defaults were chosen on the validation scenes only (``scenarios/validation``: gallery_v,
+lounge_v and office_v, three starts each, every simulated driver at severity 1), by a stated
+rule: of the settings that follow a sustained 0.8 rad/s turn elsewhere within 1 s (the user's
+authority), the one whose blend on the learned profile reached the goal without collision most
+often. ``agreement_time_s`` 0.4 with ``agreement_rad`` 0.8 releases in 0.93 s; 0.8 s with 1.0 rad
+served slow-reacting drivers best (every delay episode) but took 2 s to let go, so it is left to
+a clinician's choice (``--assist-release-s``, ``--assist-tolerance-rad``).
+
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
 ``b <- (1 - e) b + e / N`` with ``e = switch_per_s * dt_s`` (a user may change their mind), then
@@ -80,7 +88,7 @@ class AssistSettings:
 
     mode: str = "off"
     max_weight: float = 0.85
-    agreement_rad: float = 0.6
+    agreement_rad: float = 0.8
     agreement_time_s: float = 0.4
     agreement_horizon_s: float = 1.0
     intent_horizon_s: float = 0.5

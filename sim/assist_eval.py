@@ -12,8 +12,10 @@ model of how this user drives), else the generic field.
 ``blend-learned``  blended with it on the user's learned profile
 
 Each drive is a teleop session (:func:`hfnav.sim.teleop.teleop`, the chair loop of every other
-drive) in a fresh world, ending at the goal radius or after ``timeout_s``; a collision does not
-end it (each new contact counts), as a person would back off and go on.
+drive) in a fresh world, ending at the goal radius, or after the scenario's ``timeout_s`` or four
+times the ideal driver's time from that start plus 10 s, whichever is sooner (the ideal drive
+comes first); a collision does not end it (each new contact counts), as a person would back
+off and go on.
 
 Metrics per episode: ``reached``, ``collisions``, ``time_s``, ``path_length_m``,
 ``min_clearance_m`` (the footprint's, from the grid), ``user_effort`` (the integrated change of
@@ -39,6 +41,7 @@ from hfnav.sim.users import make_user
 __all__ = ["CONDITIONS", "drive_simulated", "evaluate_users", "summarize"]
 
 CONDITIONS = ("ideal", "unassisted", "safety", "blend-generic", "blend-learned")
+IDEAL_TIME_FACTOR = 4.0
 
 
 def drive_simulated(problem, user, start, *, assistant=None, timeout_s: float, demo_xy_m=None) -> dict:
@@ -115,15 +118,18 @@ def evaluate_users(
             assisted[cond] = ("blend", profile)
     rows = []
     for k, start in enumerate(starts):
+        limit_s = timeout_s
         for cond in conditions:
             model = "ideal" if cond == "ideal" else user
             driver = make_user(problem, way, model, severity, np.random.default_rng([seed, k]))
             mode, prof = assisted[cond]
             assistant = build_assistant(problem, replace(base, mode=mode), prof)
             row = drive_simulated(
-                problem, driver, start, assistant=assistant, timeout_s=timeout_s,
+                problem, driver, start, assistant=assistant, timeout_s=limit_s,
                 demo_xy_m=demo_xy_m if k == 0 else None,
             )  # fmt: skip
+            if cond == "ideal" and row["reached"]:
+                limit_s = min(timeout_s, IDEAL_TIME_FACTOR * row["time_s"] + 10.0)
             xy = row.pop("xy_m")
             rows.append({"start": k, "condition": cond, "user": user, "severity": severity, **row})
             if keep_paths:

@@ -20,6 +20,7 @@ from hfnav.sim.assist_eval import CONDITIONS
 from hfnav.sim.users import USER_MODELS
 from hfnav.tools.common import InputError, Progress, number_type, positive_int, seed
 from hfnav.tools.output import OutputSet, write_json
+from hfnav.tools.teleop import add_assist_options, assist_settings
 
 severity = number_type(float, lambda v: 0.0 <= v <= 1.0, "must be between 0 and 1", "severity")
 MAX_STARTS = 1000
@@ -37,6 +38,7 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE.json", help="episodes and summary")
     p.add_argument("--profile", type=Path, metavar="P.npz", help="the learned profile for blend-learned")
     p.add_argument("--force", action="store_true", help="overwrite an existing FILE.json")
+    add_assist_options(p)
 
 
 def main(args) -> int:
@@ -75,7 +77,7 @@ def main(args) -> int:
             rows = evaluate_users(
                 problem, user=args.user, severity=args.severity, starts=starts, seed=args.seed, profile=profile,
                 demo_xy_m=demos[0].xy_m if demos and problem.start_xy_m is not None else None,
-                conditions=conditions, progress=lambda k, n: bar.update(k),
+                conditions=conditions, progress=lambda k, n: bar.update(k), settings=assist_settings(args, "off"),
             )  # fmt: skip
         finally:
             bar.done()
@@ -90,6 +92,8 @@ def main(args) -> int:
                 "seed": args.seed,
                 "starts": [{"xy_m": list(map(float, xy)), "yaw_rad": float(yaw)} for xy, yaw in starts],
                 "profile": profile_source,
+                "assist_release_s": args.assist_release_s,
+                "assist_tolerance_rad": args.assist_tolerance_rad,
                 "summary": summary,
                 "episodes": rows,
             },

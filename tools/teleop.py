@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.sim.assist import ASSIST_MODES
+from hfnav.sim.assist import ASSIST_MODES, AssistSettings
 from hfnav.sim.demo_csv import ASSIST_COLUMNS, COLUMNS, DemoWriter
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
@@ -50,6 +50,26 @@ def add_parser(sub, **kw) -> None:
     p.add_argument(
         "--profile", type=Path, metavar="P.npz", help="--assist blend: steer by this learned profile (default: generic)"
     )
+    add_assist_options(p)
+
+
+def add_assist_options(p) -> None:
+    """The blend's two settings a clinician may adjust for one driver."""
+    d = AssistSettings()
+    p.add_argument(
+        "--assist-release-s", type=positive_float, default=d.agreement_time_s, metavar="S",
+        help="blend: how long the driver must steer elsewhere before the help lets go (a time constant; longer "
+        "helps drivers with slow reactions)",
+    )  # fmt: skip
+    p.add_argument(
+        "--assist-tolerance-rad", type=positive_float, default=d.agreement_rad, metavar="RAD",
+        help="blend: disagreement about the heading a second ahead that the help tolerates",
+    )  # fmt: skip
+
+
+def assist_settings(args, mode: str) -> AssistSettings:
+    """The :class:`AssistSettings` of the command line, in ``mode``."""
+    return AssistSettings(mode=mode, agreement_time_s=args.assist_release_s, agreement_rad=args.assist_tolerance_rad)
 
 
 def live_address(url: str | None) -> str | None:
@@ -124,10 +144,10 @@ def main(args) -> int:
             source = script or _source(kind, scenario, world)
             assistant = None
             if args.assist != "off":
-                from hfnav.sim.assist import AssistSettings, build_assistant
+                from hfnav.sim.assist import build_assistant
 
                 assistant = build_assistant(
-                    problem, AssistSettings(mode=args.assist), profile, source=str(args.profile)
+                    problem, assist_settings(args, args.assist), profile, source=str(args.profile)
                 )
             header = {
                 "scenario": scenario.name,
@@ -138,6 +158,11 @@ def main(args) -> int:
                 "seed": args.seed,
                 "input": source.describe(),
                 "assist": args.assist,
+                **(
+                    {"assist_release_s": args.assist_release_s, "assist_tolerance_rad": args.assist_tolerance_rad}
+                    if args.assist == "blend"
+                    else {}
+                ),
                 **({"assist_field": str(args.profile or "generic")} if args.assist == "blend" else {}),
                 "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; "
                 "v_mps m/s; omega_radps rad/s",

@@ -107,6 +107,20 @@ def test_learn_and_teleop_recordings(tmp_path):
     assert rows["/world/chair/teleop"] == ticks
     assert rows["/control/teleop/v_mps"] == ticks
     assert has_blueprint(listing)
+    assert not any(k.startswith("/control/teleop/assist/") for k in rows)
+
+    hfnav(
+        "teleop", SCENARIOS / "gallery.toml", "--out", tmp_path / "a.csv", "--input", f"script:{script}",
+        "--assist", "blend",
+    )  # fmt: skip
+    verify(tmp_path / "a.rrd")
+    rows, listing = contents(tmp_path / "a.rrd")
+    for signal in ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "assist_weight"):
+        assert rows[f"/control/teleop/assist/{signal}"] == ticks, signal
+    assert rows["/control/teleop/belief/goal_1"] == ticks
+    proc = subprocess.run([str(RERUN), "rrd", "print", "-vvv", str(tmp_path / "a.rrd")], capture_output=True, text=True,
+                          env=ENV)  # fmt: skip
+    assert "assist: teleop" in proc.stdout and "weight and goal belief" in proc.stdout  # the blueprint's tabs
 
 
 def test_a_sixty_second_episode_logs_well_under_ten_megabytes(tmp_path):
