@@ -46,6 +46,8 @@ def bench_assist(quick: bool, rng: np.random.Generator, say) -> dict:
     from hfnav.sim.assist_eval import summarize
 
     cells = [("gallery", "tremor", 1.0)] if quick else [(s, m, v) for s in SCENES for m in MODELS for v in SEVERITIES]
+    # The ideal driver under each assist: how often the help changes a good driver's command.
+    cells += [] if quick else [(s, "ideal", 0.0) for s in SCENES]
     seeds = rng.integers(0, 2**31, len(cells))
     tasks = [(s, m, v, 2 if quick else 20, int(seed)) for (s, m, v), seed in zip(cells, seeds, strict=True)]
     rows: list[dict] = []
@@ -65,12 +67,52 @@ def bench_assist(quick: bool, rng: np.random.Generator, say) -> dict:
     finally:
         if not quick:
             pool.terminate()
-    summaries = []
-    for scene, model, severity in cells:
+    timing = tick_timing()
+    say(f"  assisted teleop: {timing['ms_per_tick_median']:.1f} ms per 30 Hz tick (blend on the learned profile)")
+    return {"episodes": rows, "summary": summaries(rows), "tick_timing": timing}
+
+
+def summaries(rows: list[dict]) -> list[dict]:
+    """One summary row per (scene, user model, severity, condition) of episode rows."""
+    from hfnav.sim.assist_eval import summarize
+
+    out = []
+    for scene, model, severity in dict.fromkeys((r["scene"], r["user"], r["severity"]) for r in rows):
         cell = [r for r in rows if (r["scene"], r["user"], r["severity"]) == (scene, model, severity)]
         for cond, s in summarize(cell).items():
-            summaries.append({"scene": scene, "user": model, "severity": severity, "condition": cond, **s})
-    return {"episodes": rows, "summary": summaries}
+            out.append({"scene": scene, "user": model, "severity": severity, "condition": cond, **s})
+    return out
+
+
+def tick_timing(scene: str = "office", repeats: int = 3) -> dict:
+    """Wall time per control tick of an assisted teleop drive (blend on the learned profile, the
+    scripted demonstration as input), against the 33.3 ms a 30 Hz terminal session allows."""
+    import statistics
+    import time
+
+    from hfnav.sim.assist import AssistSettings, build_assistant
+    from hfnav.sim.demo_csv import TickRecorder
+    from hfnav.sim.learning import learn_profile, load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.teleop import ScriptInput, teleop
+    from hfnav.sim.world import World
+
+    sc = load_scenario(SCENARIOS / f"{scene}.toml")
+    problem = build_problem(sc)
+    profile = learn_profile([(problem, load_demos(problem))], "cells").profile
+    per_tick = []
+    for _ in range(repeats):
+        assistant = build_assistant(problem, AssistSettings(mode="blend"), profile)
+        with World(sc) as world:
+            t0 = time.perf_counter()
+            result = teleop(
+                sc, ScriptInput(SCENARIOS / "demos" / f"{scene}_keep_right.script"), TickRecorder(), world=world,
+                start_xy_m=problem.start_xy_m, start_yaw_rad=problem.start_yaw_rad, assistant=assistant,
+            )  # fmt: skip
+            per_tick.append((time.perf_counter() - t0) / result.ticks)
+    ms = 1e3 * statistics.median(per_tick)
+    return {"scene": scene, "ms_per_tick_median": round(ms, 3), "budget_ms": round(1e3 / 30, 3)}
 
 
 def markdown(result: dict) -> list[str]:
@@ -82,22 +124,51 @@ def markdown(result: dict) -> list[str]:
     lines = [
         "",
         "**Shared control** (simulated drivers, 20 starts per scene on every shipped scene; success = reached the"
-        " goal with 0 collisions; time = median ratio to the ideal driver from the same start)",
+        " goal with 0 collisions; time = median over scenes of the median ratio to the ideal driver from the same"
+        " start; target: where unassisted drives fail 30% or more, blend-learned succeeds 95% in at most 1.3x)",
         "",
-        "| driver | severity | " + " | ".join(conditions) + " |",
-        "|---|---:|" + "---:|" * len(conditions),
+        "| driver | severity | " + " | ".join(conditions) + " | target |",
+        "|---|---:|" + "---:|" * len(conditions) + ":---:|",
     ]
-    summary = section["summary"]
+    summary = [s for s in section["summary"] if s["user"] != "ideal"]
     keys = dict.fromkeys((s["user"], s["severity"]) for s in summary)
     for user, severity in keys:
-        cells = []
+        cells, scores = [], {}
         for cond in conditions:
             rows = [s for s in summary if (s["user"], s["severity"], s["condition"]) == (user, severity, cond)]
             n = sum(r["episodes"] for r in rows)
             success = sum(r["success_rate"] * r["episodes"] for r in rows) / n if n else float("nan")
             times = [r["median_time_ratio_to_ideal"] for r in rows if r["median_time_ratio_to_ideal"] is not None]
-            cells.append(f"{success:.0%}, {np.median(times):.2f}x" if times else f"{success:.0%}")
-        lines.append(f"| {user} | {severity:g} | " + " | ".join(cells) + " |")
+            time_ratio = float(np.median(times)) if times else None
+            scores[cond] = (success, time_ratio)
+            cells.append(f"{success:.0%}, {time_ratio:.2f}x" if time_ratio is not None else f"{success:.0%}")
+        success, time_ratio = scores["blend-learned"]
+        if scores["unassisted"][0] > 0.7:
+            target = "n/a"
+        else:
+            target = "met" if success >= 0.95 and time_ratio is not None and time_ratio <= 1.3 else "missed"
+        lines.append(f"| {user} | {severity:g} | " + " | ".join(cells) + f" | {target} |")
+    ideal = [s for s in section["summary"] if s["user"] == "ideal" and s["condition"] != "ideal"]
+    if ideal:
+        shares = {}
+        for s in ideal:
+            shares.setdefault(s["condition"], []).append((s["mean_disagreement"], s["episodes"]))
+        text = ", ".join(f"{c} {sum(d * n for d, n in v) / sum(n for _, n in v):.1%}" for c, v in shares.items())
+        lines += ["", f"The ideal driver: the executed command differed from theirs on {text} of ticks."]
+    demo = {}
+    for r in section["episodes"]:
+        if r["user"] != "ideal" and r["hausdorff_to_demo_m"] is not None and r["condition"].startswith("blend"):
+            demo.setdefault(r["condition"], []).append(r["hausdorff_to_demo_m"])
+    if demo:
+        text = ", ".join(f"{c} {np.mean(v):.2f} m" for c, v in demo.items())
+        lines += ["", f"From each scene's own start, mean Hausdorff distance to its demonstration: {text}."]
+    timing = section.get("tick_timing")
+    if timing:
+        lines += [
+            "",
+            f"Assisted teleop ({timing['scene']}, blend on the learned profile): {timing['ms_per_tick_median']:.1f} ms"
+            f" of computation per tick, of the {timing['budget_ms']:.1f} ms a 30 Hz session allows.",
+        ]
     return lines
 
 
