@@ -150,7 +150,10 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     assert len(report["episodes"]) == 2 * len(conditions)
     by = {(e["start"], e["condition"]): e for e in report["episodes"]}
     assert all(by[(k, "ideal")]["reached"] and by[(k, "ideal")]["collisions"] == 0 for k in range(2))
-    assert by[(0, "unassisted")]["mean_weight"] == 0.0 and by[(0, "blend-generic")]["mean_weight"] > 0.3
+    # The driver follows the wall as they demonstrated: the learned assist agrees and helps, the
+    # generic one (straight across the hall) disagrees and mostly lets them be.
+    assert by[(0, "unassisted")]["mean_weight"] == 0.0 and by[(0, "blend-learned")]["mean_weight"] > 0.3
+    assert by[(0, "blend-generic")]["mean_weight"] < 0.5 * by[(0, "blend-learned")]["mean_weight"]
     assert (
         by[(0, "unassisted")]["hausdorff_to_demo_m"] is not None
         and by[(1, "unassisted")]["hausdorff_to_demo_m"] is None
