@@ -2,7 +2,8 @@
 
 Every shipped scene x user model x two severities, 20 starts each (the scenario's own and 19
 random), under every condition of :mod:`hfnav.sim.assist_eval`; ``blend-learned`` uses the
-per-cell profile learned from the scene's demonstration. Cells run on two worker processes
+per-cell profile learned from the scene's demonstration (ward_keep_right's is a held-out one
+of the transfer tests, learned from here as the user's own). Cells run on two worker processes
 (``spawn``), each cell's drivers seeded from the section's generator. ``--quick``: the gallery,
 tremor at severity 1, two starts.
 """
@@ -20,6 +21,7 @@ __all__ = ["SCENES", "assist_figure", "bench_assist", "markdown"]
 SCENES = ("apartment", "office", "lounge", "gallery", "sandbox", "ward_keep_right")
 MODELS = ("tremor", "delay", "switch", "drift")
 SEVERITIES = (0.5, 1.0)
+STARTS = 20
 
 
 def _cell(task: tuple) -> list[dict]:
@@ -31,7 +33,7 @@ def _cell(task: tuple) -> list[dict]:
     from hfnav.sim.scenario import load_scenario
 
     problem = build_problem(load_scenario(SCENARIOS / f"{scene}.toml"))
-    demos = load_demos(problem, "train")
+    demos = load_demos(problem, "train") or load_demos(problem, "heldout")
     profile = learn_profile([(problem, demos)], "cells").profile
     rng = np.random.default_rng(seed)
     starts = [(problem.start_xy_m, problem.start_yaw_rad)] + random_starts(problem, n_starts - 1, rng)
@@ -41,15 +43,15 @@ def _cell(task: tuple) -> list[dict]:
     return [{"scene": scene, **r} for r in rows]
 
 
-def bench_assist(quick: bool, rng: np.random.Generator, say) -> dict:
-    """Episode rows and, per (scene, model, severity, condition), the summary."""
+def bench_assist(quick: bool, rng: np.random.Generator, say, *, starts: int = STARTS) -> dict:
+    """Episode rows and, per (scene, model, severity, condition), the summary; ``starts`` per cell."""
     from hfnav.sim.assist_eval import summarize
 
     cells = [("gallery", "tremor", 1.0)] if quick else [(s, m, v) for s in SCENES for m in MODELS for v in SEVERITIES]
     # The ideal driver under each assist: how often the help changes a good driver's command.
     cells += [] if quick else [(s, "ideal", 0.0) for s in SCENES]
     seeds = rng.integers(0, 2**31, len(cells))
-    tasks = [(s, m, v, 2 if quick else 20, int(seed)) for (s, m, v), seed in zip(cells, seeds, strict=True)]
+    tasks = [(s, m, v, 2 if quick else starts, int(seed)) for (s, m, v), seed in zip(cells, seeds, strict=True)]
     rows: list[dict] = []
     if quick:
         results = map(_cell, tasks)
@@ -182,7 +184,7 @@ def assist_figure(path, scene: str = "apartment", model: str = "switch", severit
     from hfnav.tools.figures import drives_figure
 
     problem = build_problem(load_scenario(SCENARIOS / f"{scene}.toml"))
-    demos = load_demos(problem, "train")
+    demos = load_demos(problem, "train") or load_demos(problem, "heldout")
     profile = learn_profile([(problem, demos)], "cells").profile
     rows = evaluate_users(
         problem, user=model, severity=severity, starts=[(problem.start_xy_m, problem.start_yaw_rad)], seed=seed,
