@@ -123,9 +123,11 @@ def markdown(result: dict) -> list[str]:
     if not section:
         return []
     conditions = ("unassisted", "safety", "blend-generic", "blend-learned")
+    n_starts = 1 + max((r["start"] for r in section["episodes"]), default=0)
+    scenes = len({r["scene"] for r in section["episodes"]})
     lines = [
         "",
-        "**Shared control** (simulated drivers, 20 starts per scene on every shipped scene; success = reached the"
+        f"**Shared control** (simulated drivers, {n_starts} starts per scene on {scenes} shipped scenes; success = reached the"
         " goal with 0 collisions; time = median over scenes of the median ratio to the ideal driver from the same"
         " start; target: where unassisted drives fail 30% or more, blend-learned succeeds 95% in at most 1.3x)",
         "",
