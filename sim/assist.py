@@ -66,6 +66,7 @@ from hfnav.sim.controller import (
     check_clearance,
     checked_command,
     footprint_offsets_m,
+    footprint_points_m,
     obstacle_clearance,
 )
 
@@ -196,8 +197,7 @@ class Assistant:
 
     def footprint_clearance_m(self, xy_m, yaw_rad: float) -> float:
         """The chair footprint's distance to the nearest obstacle at a pose, metres."""
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        return float(self.clearance(np.asarray(xy_m, float) + self.offsets @ np.array([[c, s], [-s, c]])).min())
+        return float(self.clearance(footprint_points_m(xy_m, yaw_rad, self.offsets)).min())
 
     def _plan(self, k: int, xy_m: np.ndarray) -> None:
         from hfnav.sim.episode import plan_path_xy_m

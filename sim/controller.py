@@ -36,6 +36,7 @@ __all__ = [
     "checked_command",
     "rollout_clearance",
     "footprint_offsets_m",
+    "footprint_points_m",
     "obstacle_clearance",
 ]
 
@@ -207,6 +208,12 @@ def rollout_clearance(
     py = poses[1][..., None] + sn * offsets[:, 0] + c * offsets[:, 1]
     d = clearance_fn(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(steps, n, -1)
     return d.min(axis=(0, 2))
+
+
+def footprint_points_m(xy_m, yaw_rad: float, offsets_m: np.ndarray) -> np.ndarray:
+    """World points (k, 2) of the footprint ``offsets_m`` (k, 2, chair frame) at a pose."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.asarray(xy_m, float) + offsets_m @ np.array([[c, s], [-s, c]])
 
 
 def _wrap(a: float) -> float:

@@ -21,7 +21,13 @@ import numpy as np
 from hfnav.planner.field import HarmonicField
 from hfnav.planner.metrics import hausdorff, mean_deviation
 from hfnav.planner.policy import descent_directions, extract_path
-from hfnav.sim.controller import PathTracker, check_clearance, footprint_offsets_m, obstacle_clearance
+from hfnav.sim.controller import (
+    PathTracker,
+    check_clearance,
+    footprint_offsets_m,
+    footprint_points_m,
+    obstacle_clearance,
+)
 from hfnav.sim.drive import ChairLoop, LoopSettings
 from hfnav.sim.planning import PlanningProblem
 from hfnav.sim.world import World
@@ -148,8 +154,7 @@ def run_episode(
         for tick in range(n_ticks):
             t_s = loop.t_s
             st = loop.state()
-            c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
-            pts = st.xy_m + footprint @ np.array([[c, s], [-s, c]])
+            pts = footprint_points_m(st.xy_m, st.yaw_rad, footprint)
             clearance = max(float(clearance_at(pts).min()), 0.0)
             if tracker.deviation_m(st.xy_m) > ctl.replan_deviation_m and not tracker.stopped:
                 try:

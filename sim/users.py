@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hfnav.sim.controller import PathTracker, footprint_offsets_m, obstacle_clearance
+from hfnav.sim.controller import PathTracker, footprint_offsets_m, footprint_points_m, obstacle_clearance
 from hfnav.sim.teleop import KeyLatch
 
 __all__ = ["USER_MODELS", "SimulatedUser", "make_user"]
@@ -112,8 +112,7 @@ class SimulatedUser:
                 self.tracker.set_path(path)
         if self.tracker is None:
             return 0.0, 0.0
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        clearance = float(self.clearance(xy_m + self.footprint @ np.array([[c, s], [-s, c]])).min())
+        clearance = float(self.clearance(footprint_points_m(xy_m, yaw_rad, self.footprint)).min())
         return self.tracker.command(xy_m, yaw_rad, clearance)
 
     def poll(self, t_s: float, state=None) -> KeyLatch:
