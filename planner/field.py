@@ -221,7 +221,44 @@ def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> Linea
     return LinearSystem(cells, index, A, b, nbr)
 
 
-def factorize(A: sp.csc_matrix):
+class _PermutedLU:
+    """SuperLU of ``A[p][:, p]``, solving with ``A`` (or its transpose) in the original order."""
+
+    def __init__(self, lu, order: np.ndarray):
+        self.lu, self.order = lu, order
+        self.nnz = lu.nnz
+
+    def solve(self, b: np.ndarray, trans: str = "N") -> np.ndarray:
+        x = np.empty_like(b, dtype=float)
+        x[self.order] = self.lu.solve(np.ascontiguousarray(b[self.order]), trans=trans)
+        return x
+
+
+ORDERINGS = ("mmd", "nd")
+
+
+def factorize_system(system: LinearSystem, shape: tuple[int, int], *, ordering: str = "mmd"):
+    """:func:`factorize` of ``system.A`` in a chosen elimination order.
+
+    ``ordering``: ``mmd`` (SuperLU's minimum degree on ``A + A^T``, the default) or ``nd``
+    (:func:`planner.ordering.nested_dissection` of the cells). On willow_garage ``nd``
+    factors 1.5x faster but its ordering costs as long in numpy as it saves, so end to end
+    the two are equal there and on the open 1024^2 map (measured side by side; see the
+    bench's solver table). Returns an object with ``solve(b, trans="N")`` in the system's own
+    order, as SuperLU's.
+    """
+    if ordering not in ORDERINGS:
+        raise ValueError(f"ordering must be one of {ORDERINGS}, got {ordering!r}")
+    if ordering == "mmd":
+        return factorize(system.A)
+    from hfnav.planner.ordering import nested_dissection
+
+    r, c = np.divmod(system.cells, shape[1])
+    order = nested_dissection(r, c, leaf_cells=32)
+    return _PermutedLU(factorize(system.A[order][:, order].tocsc(), permc_spec="NATURAL"), order)
+
+
+def factorize(A: sp.csc_matrix, *, permc_spec: str = "MMD_AT_PLUS_A"):
     """LU of an M-matrix that keeps its structure: symmetric ordering and no pivoting.
 
     Supernodes of a five-point stencil are tiny, so SuperLU's default panels (10 columns,
@@ -233,7 +270,7 @@ def factorize(A: sp.csc_matrix):
         warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
         return splu(
             A,
-            permc_spec="MMD_AT_PLUS_A",
+            permc_spec=permc_spec,
             diag_pivot_thresh=0.0,
             relax=1,
             panel_size=2,
@@ -319,7 +356,7 @@ class HarmonicField:
         return self.phi if self.phi is not None else -np.expm1(self.log_u)
 
 
-def _solve_direct_u(occupied, goal, reachable, w) -> tuple[np.ndarray, int]:
+def _solve_direct_u(occupied, goal, reachable, w, ordering="mmd") -> tuple[np.ndarray, int]:
     log_u = np.full(occupied.shape, -np.inf)
     log_u[goal] = 0.0
     pending = reachable & ~goal
@@ -333,7 +370,7 @@ def _solve_direct_u(occupied, goal, reachable, w) -> tuple[np.ndarray, int]:
             dirichlet[interface] = np.exp(log_u[interface] - log_scale)
         system = assemble(pending, dirichlet, w)
         with np.errstate(under="ignore"):
-            v = factorize(system.A).solve(system.b)
+            v = factorize_system(system, occupied.shape, ordering=ordering).solve(system.b)
         rounds += 1
         accept = v > _PEEL_ACCEPT
         if not accept.any():
@@ -347,7 +384,7 @@ def _solve_direct_u(occupied, goal, reachable, w) -> tuple[np.ndarray, int]:
     return log_u, rounds
 
 
-def _solve_direct_phi(occupied, goal, w) -> np.ndarray:
+def _solve_direct_phi(occupied, goal, w, ordering="mmd") -> np.ndarray:
     unknown = ~occupied & ~goal
     dirichlet = occupied.astype(float)
     phi = np.where(occupied, 1.0, 0.0)
@@ -357,7 +394,7 @@ def _solve_direct_phi(occupied, goal, w) -> np.ndarray:
         border = np.pad(np.zeros(occupied.shape, bool), 1, constant_values=True).ravel()
         wn = w.reshape(4, -1)[:, system.cells]
         b = system.b + (wn * border[system.neighbour_index]).sum(axis=0)
-        phi.flat[system.cells] = factorize(system.A).solve(b)
+        phi.flat[system.cells] = factorize_system(system, occupied.shape, ordering=ordering).solve(b)
     return phi
 
 
@@ -404,6 +441,7 @@ def solve_field(
     *,
     method: str = "direct",
     sor: SorSettings | None = None,
+    ordering: str = "mmd",
 ) -> HarmonicField:
     """Solve the parametric harmonic field.
 
@@ -419,6 +457,8 @@ def solve_field(
         See the module docstring.
     sor : SorSettings, optional
         Settings of the ``sor`` method.
+    ordering : {"mmd", "nd"}
+        Elimination order of the direct solvers (:func:`factorize_system`).
 
     Returns
     -------
@@ -426,6 +466,8 @@ def solve_field(
     """
     if method not in SOLVERS:
         raise ValueError(f"method must be one of {SOLVERS}, got {method!r}")
+    if ordering not in ORDERINGS:
+        raise ValueError(f"ordering must be one of {ORDERINGS}, got {ordering!r}")
     params = check_problem(occupied, goal, params)
     start = time.perf_counter()
     w = weights(params)
@@ -433,10 +475,10 @@ def solve_field(
     phi = None
     rounds, converged = 1, True
     if method == "direct":
-        log_u, rounds = _solve_direct_u(occupied, goal, reachable, w)
+        log_u, rounds = _solve_direct_u(occupied, goal, reachable, w, ordering)
     else:
         if method == "direct-phi":
-            phi = _solve_direct_phi(occupied, goal, w)
+            phi = _solve_direct_phi(occupied, goal, w, ordering)
         else:
             phi, rounds, converged = relax_sor(occupied, goal, w, sor or SorSettings())
         with np.errstate(divide="ignore"):

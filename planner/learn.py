@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from hfnav.planner.demos import Supervision
-from hfnav.planner.field import assemble, check_problem, factorize, goal_connected, weight_derivatives, weights
+from hfnav.planner.field import assemble, check_problem, factorize_system, goal_connected, weight_derivatives, weights
 
 __all__ = [
     "FieldObjective",
@@ -35,6 +35,7 @@ __all__ = [
     "LearningError",
     "angle_errors",
     "learn",
+    "make_objective",
 ]
 
 _TINY_U = 1e-250
@@ -71,6 +72,16 @@ class LearnSettings:
         ``stall_rtol`` relative over the last ``stall_window`` evaluations: tube targets are
         not all reachable, so their loss levels off above any fixed threshold.
     stall_rtol : float
+    region : {"auto", "map", "demos"}
+        Where parameters are learned. ``map``: every goal-connected cell, each evaluation
+        solving the whole map. ``demos``: the cells within ``region_margin_cell`` of a
+        supervised cell, the rest kept at the base field, each evaluation solving an exact
+        reduced system on that region (:mod:`planner.region`): its cost scales with the
+        region, and it learns on maps whose field needs peeling. ``auto``: ``map`` up to
+        ``region_auto_cells`` unknown cells, ``demos`` above.
+    region_margin_cell : int
+        Growth of the ``demos`` region around the supervised cells, in 4-connected steps.
+    region_auto_cells : int
     """
 
     optimizer: str = "lbfgs"
@@ -83,8 +94,15 @@ class LearnSettings:
     lbfgs_memory: int = 20
     stall_window: int = 0
     stall_rtol: float = 1e-3
+    region: str = "auto"
+    region_margin_cell: int = 3
+    region_auto_cells: int = 250_000
 
     def __post_init__(self) -> None:
+        if self.region not in ("auto", "map", "demos"):
+            raise ValueError(f"region must be 'auto', 'map' or 'demos', got {self.region!r}")
+        if self.region_margin_cell < 1 or self.region_auto_cells < 0:
+            raise ValueError("region_margin_cell must be >= 1 and region_auto_cells >= 0")
         if self.optimizer not in ("lbfgs", "gd"):
             raise ValueError(f"optimizer must be 'lbfgs' or 'gd', got {self.optimizer!r}")
         if not self.power >= 1:
@@ -103,9 +121,11 @@ def angle_errors(cos: np.ndarray) -> np.ndarray:
 class FieldObjective:
     """Eq. 3 and its exact gradient as a function of the free cells' parameters.
 
-    The parameter vector ``theta`` has shape ``(3 * n,)``: ``t0`` of the ``n`` unknown cells
-    (goal-connected, non-goal, row-major order), then ``t1``, then ``t2``. Other cells keep
-    the values of ``base_params``.
+    The parameter vector ``theta`` has shape ``(3 * n,)``: ``t0`` of the ``n`` learned cells
+    (goal-connected, non-goal, in ``region`` if given, row-major order), then ``t1``, then
+    ``t2``. Other cells keep the values of ``base_params``. Every evaluation solves the whole
+    map; :class:`planner.region.RegionObjective` gives the same loss and gradient for a
+    region at the region's cost.
 
     Parameters
     ----------
@@ -114,15 +134,21 @@ class FieldObjective:
     power : float
     l2 : float
     base_params : ndarray, shape (3, rows, cols), optional
+    region : ndarray of bool, shape (rows, cols), optional
+        Cells whose parameters are learned; all unknown cells when omitted.
     """
 
-    def __init__(self, occupied, goal, supervision: Supervision, *, power=3.0, l2=0.0, base_params=None):
+    def __init__(self, occupied, goal, supervision: Supervision, *, power=3.0, l2=0.0, base_params=None, region=None):
         self.base_params = check_problem(occupied, goal, base_params).copy()
         self.occupied, self.goal = occupied, goal
         self.shape = occupied.shape
         self.reachable = goal_connected(occupied, goal)
         self.unknown = self.reachable & ~goal
         self.cells = np.flatnonzero(self.unknown)
+        learned = self.unknown if region is None else self.unknown & np.asarray(region, dtype=bool)
+        self.param_cells = np.flatnonzero(learned)
+        # Position of each learned cell among the system's unknowns.
+        self._param_pos = np.searchsorted(self.cells, self.param_cells)
         self.power, self.l2 = float(power), float(l2)
         rows, cols = self.shape
         keep = self.unknown.ravel()[supervision.cells]
@@ -143,22 +169,22 @@ class FieldObjective:
 
     @property
     def n_params(self) -> int:
-        return 3 * self.cells.size
+        return 3 * self.param_cells.size
 
     def initial_theta(self) -> np.ndarray:
-        return self.base_params.reshape(3, -1)[:, self.cells].ravel()
+        return self.base_params.reshape(3, -1)[:, self.param_cells].ravel()
 
     def params(self, theta: np.ndarray) -> np.ndarray:
         """``theta`` -> full (3, rows, cols) parameter array."""
         full = self.base_params.copy()
-        full.reshape(3, -1)[:, self.cells] = np.asarray(theta).reshape(3, -1)
+        full.reshape(3, -1)[:, self.param_cells] = np.asarray(theta).reshape(3, -1)
         return full
 
     def solve(self, params: np.ndarray):
         """Forward solve; returns (lu, system, padded u)."""
         w = weights(params)
         system = assemble(self.unknown, self.goal.astype(float), w)
-        lu = factorize(system.A)
+        lu = factorize_system(system, self.shape)
         with np.errstate(under="ignore"):
             x = lu.solve(system.b)
         if x.size and x.min() < _TINY_U:
@@ -201,9 +227,9 @@ class FieldObjective:
         np.add.at(dl_du, nb[0], -g_pi[:, 0])
         np.add.at(dl_du, nb[3], g_pi[:, 1])
         np.add.at(dl_du, nb[2], -g_pi[:, 1])
-        lam = lu.solve(dl_du[self.cell_padded], trans="T")
-        dw = weight_derivatives(params).reshape(3, 4, -1)[:, :, self.cells]
-        u_nbr = u[system.neighbour_index]
+        lam = lu.solve(dl_du[self.cell_padded], trans="T")[self._param_pos]
+        dw = weight_derivatives(params).reshape(3, 4, -1)[:, :, self.param_cells]
+        u_nbr = u[system.neighbour_index[:, self._param_pos]]
         grad = lam[None, :] * (dw * u_nbr[None]).sum(axis=1)
         grad = grad.ravel() + self.l2 * theta
         return loss, grad, cos
@@ -337,6 +363,25 @@ class Recorder:
         return {k: arr[:, n] for n, k in enumerate(keys)}
 
 
+def make_objective(occupied, goal, supervision: Supervision, settings: LearnSettings, *, base_params=None):
+    """The objective :func:`learn` minimises: a :class:`FieldObjective` on the whole map, or a
+    :class:`planner.region.RegionObjective` on the demonstrations' region (``settings.region``)."""
+    from hfnav.planner.region import RegionObjective, learning_region
+
+    kw = {"power": settings.power, "l2": settings.l2, "base_params": base_params}
+    mode = settings.region
+    if mode == "auto":
+        unknown = int((goal_connected(occupied, goal) & ~goal).sum())
+        mode = "map" if unknown <= settings.region_auto_cells else "demos"
+    if mode == "map":
+        return FieldObjective(occupied, goal, supervision, **kw)
+    unknown = goal_connected(occupied, goal) & ~goal
+    region = learning_region(unknown, supervision.cells, margin_cell=settings.region_margin_cell)
+    if not region.any():
+        raise LearningError("no supervised cell is connected to a goal")
+    return RegionObjective(occupied, goal, supervision, region, **kw)
+
+
 def learn(
     occupied: np.ndarray,
     goal: np.ndarray,
@@ -359,9 +404,7 @@ def learn(
     progress : callable(evaluation, error), optional
     """
     settings = settings or LearnSettings()
-    objective = FieldObjective(
-        occupied, goal, supervision, power=settings.power, l2=settings.l2, base_params=base_params
-    )
+    objective = make_objective(occupied, goal, supervision, settings, base_params=base_params)
     recorder = Recorder(settings, progress)
     recorder.minimize(objective.evaluate, objective.initial_theta())
     return recorder.result(objective.params, objective.sup_cells)

@@ -1,7 +1,7 @@
 """``hfnav bench``: every speed and quality claim, measured side by side in one run.
 
 Sections (JSON keys): ``machine``, ``learner`` (the paper's four experiments, both methods),
-``learner_scale`` (indoor grids of about 50^2 to 200^2 cells), ``solver`` (synthetic and epic
+``learner_scale`` (indoor grids of about 50^2 to 200^2 cells, and one room of an epic floor plan), ``solver`` (synthetic and epic
 maps, every solver), ``sim`` (real-time factor with logging, rays per second, controller time
 per tick, random-start reach rates), ``transfer`` (every pair, variant and method of
 ``scenarios/transfer/pairs.toml``), ``profile_safety`` (every shipped profile on random start
@@ -127,29 +127,33 @@ def markdown(result: dict) -> str:
             )
     lines += [
         "",
-        "**Learning at scale** (apartment scene, tube supervision, threshold 1e-6)",
+        "**Learning at scale** (tube supervision, threshold 1e-6 or a stall; the apartment on the whole map, the epic floor plan in one room by region learning; ratios to solves of the same map timed in the same run)",
         "",
-        "| grid | cells | demos | evaluations | seconds |",
-        "|---|---:|---:|---:|---:|",
+        "| scene | grid | cells | learned cells | evaluations | seconds | stop | x one solve | x naive splu | peak RSS GB |",
+        "|---|---|---:|---:|---:|---:|---|---:|---:|---:|",
     ]
     for r in result["learner_scale"]:
+        room = r.get("region") == "demos"
         lines.append(
-            f"| {r['rows']}x{r['cols']} | {r['cells']} | {r['demos']} | {r['evaluations']} | {r['seconds']:.2f} |"
+            f"| {r['scene']} | {r['rows']}x{r['cols']} | {r['cells']} | {r.get('region_cells', '') if room else 'all'} | "
+            f"{r['evaluations']} | {r['seconds']:.2f} | {r.get('stop_reason', '')} | "
+            f"{r['ratio_to_one_solve'] if room else ''} | {r['ratio_to_naive_splu'] if room else ''} | {r.get('peak_rss_gb', '')} |"
         )
     lines += [
         "",
         "**Solvers** (t = 0; `valid` = share of goal-connected cells whose extracted path reaches a goal)",
         "",
-        "| map | cells | direct s | direct valid | direct-phi valid | sor s | sor valid | sor converged |",
-        "|---|---:|---:|---:|---:|---:|---:|:---:|",
+        "| map | cells | naive splu s | direct s | direct / naive | direct, ND order s | ND / naive | direct valid | direct-phi valid | sor s | sor valid | sor converged |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
     ]
     by_map: dict = {}
     for r in result["solver"]:
         by_map.setdefault(r["map"], {})[r["method"]] = r
     for name, d in by_map.items():
-        dr, ph, so = d.get("direct"), d.get("direct-phi"), d.get("sor")
+        dr, mm, ph, so, nv = d.get("direct"), d.get("direct-nd"), d.get("direct-phi"), d.get("sor"), d.get("splu-naive")
         lines.append(
-            f"| {name} | {dr['cells']} | {dr['seconds']:.4f} | {dr['valid_fraction']:.4f} | {ph['valid_fraction']:.4f} | "
+            f"| {name} | {dr['cells']} | {nv['seconds']:.4f} | {dr['seconds']:.4f} | {dr['ratio_to_naive_splu']:.2f} | "
+            f"{mm['seconds']:.4f} | {mm['ratio_to_naive_splu']:.2f} | {dr['valid_fraction']:.4f} | {ph['valid_fraction']:.4f} | "
             f"{so['seconds']:.3f} | {so['valid_fraction']:.4f} | {'yes' if so['converged'] else 'no'} |"
         )
     s = result["sim"]

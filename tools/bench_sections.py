@@ -155,6 +155,15 @@ def bench_learner_scale(quick: bool, rng: np.random.Generator, say) -> list[dict
         say(
             f"  apartment {problem.grid.shape[0]}x{problem.grid.shape[1]}: {result.evaluations} evals, {result.seconds:.2f} s"
         )
+    from hfnav.tools.bench_scale import room_learning
+
+    name = "umass" if quick else "willow_garage"
+    row = room_learning(EPIC_DIR / f"{name}.png", rng, length_m=10.0 if quick else 19.0, repeats=1 if quick else 3)
+    rows.append(row)
+    say(
+        f"  {row['scene']} room: {row['evaluations']} evals, {row['seconds']:.2f} s = {row['ratio_to_one_solve']:.2f} solves, "
+        f"peak {row['peak_rss_gb']:.2f} GB"
+    )
     return rows
 
 
@@ -174,13 +183,20 @@ def bench_solver(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     epic = [(f"epic/{n}", *load_epic_png(EPIC_DIR / f"{n}.png")) for n in names]
     rows = []
     sor_budget = 5.0 if quick else 60.0
+    from hfnav.tools.bench_scale import naive_splu_seconds
+
     for name, occ, goal in maps + [(n, g.occupied, goal) for n, g, goal in epic]:
         cells = int(occ.size)
-        for method in ("direct", "direct-phi", "sor"):
+        naive_s = statistics.median(naive_splu_seconds(occ, goal) for _ in range(5 if cells <= 20_000 else 3))
+        rows.append({"map": name, "cells": cells, "method": "splu-naive", "seconds": round(naive_s, 5)})
+        for method in ("direct", "direct-nd", "direct-phi", "sor"):
             repeats = 5 if cells <= 20_000 and method != "sor" else 1
             settings = SorSettings(relaxation=1.9, residual=1e-12, max_sweeps=100_000, max_seconds=sor_budget)
+            solver, ordering = ("direct", "nd") if method == "direct-nd" else (method, "mmd")
             seconds, f = _median_time(
-                lambda m=method, o=occ, g=goal, st=settings: solve_field(o, g, method=m, sor=st),
+                lambda m=solver, o=occ, g=goal, st=settings, od=ordering: solve_field(
+                    o, g, method=m, sor=st, ordering=od
+                ),
                 repeats,
                 repeat_below_s=0.0 if method == "sor" else 15.0,
             )
@@ -193,6 +209,7 @@ def bench_solver(quick: bool, rng: np.random.Generator, say) -> list[dict]:
                     "reachable_cells": report.reachable_cells,
                     "method": method,
                     "seconds": round(seconds, 5),
+                    "ratio_to_naive_splu": round(seconds / naive_s, 3),
                     "valid_fraction": report.valid_fraction,
                     "solves_or_sweeps": f.rounds,
                     "converged": f.converged,

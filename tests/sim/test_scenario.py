@@ -30,6 +30,11 @@ def test_every_shipped_scenario_loads():
             assert d.file is None or d.file.exists()
 
 
+def test_learning_region_is_a_scenario_setting(tmp_path):
+    sc = load_scenario(write(tmp_path, MINIMAL + "\n[learn.optimizer]\nregion = 'demos'\nregion_margin_cell = 5\n"))
+    assert sc.learn.settings.region == "demos" and sc.learn.settings.region_margin_cell == 5
+
+
 def test_minimal_scenario_and_goal_lists(tmp_path):
     sc = load_scenario(write(tmp_path, MINIMAL))
     assert sc.task.goal_xy_m == ((3.0, 1.0),)
@@ -56,6 +61,8 @@ def test_minimal_scenario_and_goal_lists(tmp_path):
         (lambda t: t.replace('name = "t"', ""), "missing 'name'"),
         (lambda t: t + "\n[[demos]]\nfile = 'a.csv'\ncells_rc = [[1, 2], [2, 3]]\n", "exactly one of file or cells_rc"),
         (lambda t: t + "\n[learn.supervision]\nmode = 'blob'\n", "mode must be"),
+        (lambda t: t + "\n[learn.optimizer]\nregion = 'room'\n", "region must be"),
+        (lambda t: t + "\n[learn.optimizer]\nregion_margin_cell = 0\n", "region_margin_cell must be >= 1"),
     ],
 )
 def test_invalid_scenarios_name_file_and_key(tmp_path, edit, message):
