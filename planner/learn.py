@@ -370,12 +370,11 @@ def make_objective(occupied, goal, supervision: Supervision, settings: LearnSett
 
     kw = {"power": settings.power, "l2": settings.l2, "base_params": base_params}
     mode = settings.region
+    unknown = goal_connected(occupied, goal) & ~goal
     if mode == "auto":
-        unknown = int((goal_connected(occupied, goal) & ~goal).sum())
-        mode = "map" if unknown <= settings.region_auto_cells else "demos"
+        mode = "map" if int(unknown.sum()) <= settings.region_auto_cells else "demos"
     if mode == "map":
         return FieldObjective(occupied, goal, supervision, **kw)
-    unknown = goal_connected(occupied, goal) & ~goal
     region = learning_region(unknown, supervision.cells, margin_cell=settings.region_margin_cell)
     if not region.any():
         raise LearningError("no supervised cell is connected to a goal")

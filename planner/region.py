@@ -25,7 +25,9 @@ Eliminating ``G`` and ``I`` once, at set-up, leaves an exact system on ``R``:
 
 The reduced matrix is a Schur complement of an M-matrix, so it is an M-matrix itself: ``Z``,
 ``C`` and ``g`` are non-negative, its off-diagonal entries are non-positive and its right side
-is non-negative, and its solve keeps the no-cancellation property of the full one. The
+is non-negative, so its solve, like the full one, adds only non-negative terms and keeps tiny
+values accurate relative to themselves. ``S`` and ``Z`` are formed with ordinary round-off
+(relative to their largest entries); ``g`` comes in log space from the peeled solver. The
 adjoint is the same as the full learner's restricted to ``R``: ``S_R^T lambda = de/dx_R``,
 ``de/dt_{k,i} = lambda_i sum_n dw_n(i)/dt_{k,i} u(neighbour_n(i))``, with ``u`` on ``G`` from
 ``g_G + Z x_R``. So the loss and its gradient equal the full learner's (tested to 1e-9).
@@ -123,6 +125,8 @@ def schur_complement(
     kept = np.flatnonzero(keep)
     k = kept.size
     S = np.zeros((k, k))
+    if k == 0:
+        return S, kept, 0
     nnz = 0
     for part in parts:
         idx = np.flatnonzero(part | keep)
@@ -182,8 +186,8 @@ class RegionObjective:
     power, l2 : float
     base_params : ndarray, shape (3, rows, cols), optional
     chunk_cells : int
-        The outside is eliminated in parts of about this many cells, one factorisation at a
-        time (:func:`schur_complement`), which bounds the set-up's memory.
+        An outside of more cells is eliminated in two halves, one factorisation at a time
+        (:func:`schur_complement`), which about halves the set-up's peak memory.
     """
 
     def __init__(
@@ -280,16 +284,13 @@ class RegionObjective:
         self.Z = np.maximum(y[touch_rows], 0.0)
         # g_G: the outside's own field with the region at 0, from the (peeled) solver, in log space.
         field = solve_field(self.occupied | self.region, self.goal, self.base_params)
-        self._set_g(None, field.log_u.flat[self.touch_cells])
+        self._set_g(field.log_u.flat[self.touch_cells])
 
-    def _set_g(self, g, log_g) -> None:
+    def _set_g(self, log_g: np.ndarray) -> None:
         """Keep ``g_G`` scaled so that the larger of it and the goal (if the region touches it) is 1."""
-        if log_g is None:
-            with np.errstate(divide="ignore"):
-                log_g = np.log(g)
         finite = np.isfinite(log_g)
         tops = ([float(log_g[finite].max())] if finite.any() else []) + ([0.0] if self.touches_goal else [])
-        if not tops:
+        if not tops:  # nothing feeds the region: the goal is neither beside it nor around it
             self.g_log_scale = None
             return
         self.g_log_scale = max(tops)
@@ -316,17 +317,15 @@ class RegionObjective:
         w.reshape(4, -1)[:, self.cells] = weights(np.asarray(theta).reshape(3, -1, 1))[..., 0]
         return w
 
-    def solve(self, theta):
-        """Solve the reduced system; returns (lu, system, padded u).
+    def reduced_system(self, theta):
+        """The region's exact system ``(A_RR - C Z, b_R + C g_G)`` at ``theta``, and its assembly.
 
-        ``u`` is the field divided by ``exp(g_log_scale)``; the loss only reads directions.
+        Returns ``(A, b, system)``: ``A`` CSC (|R|, |R|), ``b`` (|R|,), in the order of
+        ``system.cells`` (the region's cells, row-major); the field scaled by ``exp(-g_log_scale)``.
         """
-        from hfnav.planner.learn import LearningError
-
         rows, cols = self.shape
         w = self._region_weights(theta)
-        goal_value = float(np.exp(-self.g_log_scale)) if self.touches_goal else 0.0
-        system = assemble(self.region, self.goal * goal_value, w)
+        system = assemble(self.region, self.goal * self.goal_value, w)
         A, b = system.A, system.b
         if self.touch_cells.size:
             # C (|R| x |G|): each region cell's weight toward its touching neighbours.
@@ -345,6 +344,21 @@ class RegionObjective:
             correction = sp.csc_matrix((block[ri, ci], (rows_b[ri], boundary_pos[ci])), shape=(n, n))
             A = (A - correction).tocsc()
             b = b + C @ self.g_touch
+        return A, b, system
+
+    @property
+    def goal_value(self) -> float:
+        """The goal's value in the scaled field (0 when no region cell is beside a goal)."""
+        return float(np.exp(-self.g_log_scale)) if self.touches_goal else 0.0
+
+    def solve(self, theta):
+        """Solve the reduced system; returns (lu, system, padded u).
+
+        ``u`` is the field divided by ``exp(g_log_scale)``; the loss only reads directions.
+        """
+        from hfnav.planner.learn import LearningError
+
+        A, b, system = self.reduced_system(theta)
         lu = factorize(A)
         with np.errstate(under="ignore"):
             x = lu.solve(b)
@@ -353,7 +367,7 @@ class RegionObjective:
                 "the field falls below 1e-250 in the learning region, beyond what exact learning supports"
             )
         u = np.zeros(self.padded_size)
-        u[self.goal_padded] = goal_value
+        u[self.goal_padded] = self.goal_value
         u[self.cell_padded] = x
         if self.touch_cells.size:
             u[self.touch_padded] = self.g_touch + self.Z @ x[system.index.flat[self.boundary_cells]]
@@ -386,7 +400,11 @@ class RegionObjective:
         np.add.at(dl_du, nb[0], -g_pi[:, 0])
         np.add.at(dl_du, nb[3], g_pi[:, 1])
         np.add.at(dl_du, nb[2], -g_pi[:, 1])
-        lam = lu.solve(dl_du[self.cell_padded], trans="T")
+        rhs = dl_du[self.cell_padded]
+        if self.touch_cells.size:
+            # The loss may read u next to the region, where u_G = g_G + Z x_dR.
+            np.add.at(rhs, system.index.flat[self.boundary_cells], self.Z.T @ dl_du[self.touch_padded])
+        lam = lu.solve(rhs, trans="T")
         dw = weight_derivatives(np.asarray(theta).reshape(3, -1))
         u_nbr = u[system.neighbour_index]
         grad = lam[None, :] * (dw * u_nbr[None]).sum(axis=1)

@@ -42,14 +42,20 @@ a clinician's choice (``--assist-release-s``, ``--assist-tolerance-rad``).
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
 ``b <- (1 - e) b + e / N`` with ``e = switch_per_s * dt_s`` (a user may change their mind), then
-is multiplied by the likelihood of the user's command, a von Mises density on its heading::
+is multiplied by the likelihood of the user's command. That is the maximum-entropy goal
+predictor of Ziebart et al. (2009) and Dragan & Srinivasa (2013), ``p(u | g) ~ exp(-beta dV_g)``
+with ``V_g`` the route length to ``g``, for the step the user's command asks for::
 
-    p(u | g) ~ exp(kappa * cos(psi_u - theta_g(x)))
+    p(u | g) ~ exp(beta * v_u * dt_s * cos(psi_u - theta_g(x)))
 
-``psi_u = yaw + omega_u * intent_horizon_s`` is the heading the user is turning to and
-``theta_g(x)`` the direction of travel toward ``g`` at the chair's cell
-(:func:`hfnav.planner.travel.travel_frame`). While the user stands still or reverses the
-likelihood is flat. Candidates are the scenario's goals; with one goal the belief is certain.
+``psi_u = yaw + omega_u * intent_horizon_s`` is the heading the user is turning to,
+``theta_g(x)`` the heading of the shortest route to ``g`` at the chair's cell
+(:func:`hfnav.planner.places.route_directions`), and ``beta = intent_per_m``: evidence grows
+with the distance the user asks to cover, not with the tick rate. Goals that share a route
+(a doorway and the room behind it) stay equally likely until the routes part. While the user
+stands still or reverses the likelihood is flat. Candidates are the scenario's goals or, for a
+scenario that names none, its rooms and doorways (:func:`hfnav.planner.places.find_places`);
+with one goal the belief is certain.
 """
 
 from __future__ import annotations
@@ -59,6 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hfnav.planner.places import route_directions
 from hfnav.planner.policy import UnreachableError, descent_directions
 from hfnav.planner.travel import travel_frame
 from hfnav.sim.controller import (
@@ -93,7 +100,8 @@ class AssistSettings:
     agreement_time_s: float = 0.4
     agreement_horizon_s: float = 1.0
     intent_horizon_s: float = 0.5
-    intent_kappa: float = 2.0
+    intent_per_m: float = 8.0
+    intent_lookahead_m: float = 0.8
     switch_per_s: float = 0.3
     still_mps: float = 0.02
     still_radps: float = 0.05
@@ -103,7 +111,14 @@ class AssistSettings:
             raise ValueError(f"assist mode must be one of {', '.join(ASSIST_MODES)}, got {self.mode!r}")
         if not 0.0 <= self.max_weight <= 1.0:
             raise ValueError("max_weight must be in [0, 1]")
-        for name in ("agreement_rad", "agreement_time_s", "agreement_horizon_s", "intent_horizon_s", "intent_kappa"):
+        for name in (
+            "agreement_rad",
+            "agreement_time_s",
+            "agreement_horizon_s",
+            "intent_horizon_s",
+            "intent_per_m",
+            "intent_lookahead_m",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
         if not self.switch_per_s >= 0:
@@ -131,7 +146,7 @@ class GoalBelief:
     grid : OccupancyGrid
         The C-space the frames live on.
     frames : list of ndarray (2, rows, cols)
-        Unit directions of travel toward each candidate goal.
+        Unit headings of the route toward each candidate goal (:func:`route_directions`).
     settings : AssistSettings
     """
 
@@ -151,7 +166,7 @@ class GoalBelief:
             moving = np.hypot(d[:, 0], d[:, 1]) > 0.5  # zero at obstacles and unconnected cells
             if moving.all():
                 theta = np.arctan2(d[:, 1], d[:, 0])
-                log_lik = s.intent_kappa * np.cos(psi - theta)
+                log_lik = s.intent_per_m * user[0] * dt_s * np.cos(psi - theta)
                 b = b * np.exp(log_lik - log_lik.max())
         self.belief = b / b.sum()
         return self.belief
@@ -187,8 +202,11 @@ class Assistant:
         self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only)
         self.check = check_clearance(problem.grid, self.ctl, border=sc.grid_only)
         self.accel = (self.params.max_accel_mps2, self.params.max_yaw_accel_radps2)
+        lookahead = max(1, round(settings.intent_lookahead_m / problem.cspace.resolution_m))
         self.belief = GoalBelief(
-            problem.cspace, [travel_frame(problem.cspace.occupied, f.goal) for f in self.fields], settings
+            problem.cspace,
+            [route_directions(problem.cspace.occupied, f.goal, lookahead_cells=lookahead) for f in self.fields],
+            settings,
         )
         self.directions = [descent_directions(f) for f in self.fields]
         self.dpsi_lp = 0.0

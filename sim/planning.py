@@ -43,6 +43,9 @@ class PlanningProblem:
     start_yaw_rad : float
     inflation_m : float
         The C-space inflation radius used, metres.
+    place_kinds : tuple of str
+        Empty when the goals are the scenario's; for a scenario without goals built with
+        ``places_as_goals``, ``"room"`` or ``"door"`` per goal cell (in ``goal_xy_m`` order).
     """
 
     scenario: Scenario
@@ -53,6 +56,7 @@ class PlanningProblem:
     start_xy_m: np.ndarray | None
     start_yaw_rad: float
     inflation_m: float
+    place_kinds: tuple[str, ...] = ()
 
     @property
     def resolution_m(self) -> float:
@@ -134,6 +138,30 @@ def _measure(world, scenario: Scenario, max_cells: int | None, inflation_m: floa
     return grid, distance
 
 
+def _places_as_goals(cspace: OccupancyGrid, start, where) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Goal cells at the C-space's room centres and doorways, those the start reaches."""
+    from scipy import ndimage
+
+    from hfnav.planner.places import find_places
+
+    places = find_places(cspace.occupied, cspace.resolution_m)
+    keep = np.ones(len(places.ij), bool)
+    if start is not None:
+        ij = cspace.xy_m_to_ij(start)
+        if cspace.contains_ij(ij) and not cspace.occupied[tuple(ij)]:
+            labels, _ = ndimage.label(~cspace.occupied, structure=ndimage.generate_binary_structure(2, 1))
+            keep = labels[places.ij[:, 0], places.ij[:, 1]] == labels[tuple(ij)]
+    goal = np.zeros(cspace.shape, bool)
+    kept = places.ij[keep]
+    goal[kept[:, 0], kept[:, 1]] = True
+    # Goal cells are read back in row-major order: the kinds follow that order.
+    order = np.lexsort((kept[:, 1], kept[:, 0]))
+    kinds = tuple(np.array(places.kind, dtype=object)[keep][order])
+    if not goal.any():
+        raise TaskError(f"{where}: no goal given, and no room or doorway found for shared control to aim at")
+    return goal, kinds
+
+
 def build_problem(
     scenario: Scenario,
     *,
@@ -141,6 +169,7 @@ def build_problem(
     inflate_m: float | None = None,
     world=None,
     max_cells: int | None = None,
+    places_as_goals: bool = False,
 ) -> PlanningProblem:
     """Build the planning problem of a scenario.
 
@@ -156,6 +185,10 @@ def build_problem(
         An open world of this scenario to measure in; one is built (and closed) when omitted.
     max_cells : int, optional
         Refuse a grid with more cells (checked before it is ray cast), naming its size.
+    places_as_goals : bool
+        For a scenario that names no goal: take the room centres and doorways of its C-space
+        (:func:`hfnav.planner.places.find_places`) that the start reaches as its goals, for
+        shared control to infer among. A scenario's own goals always come first.
     """
     where = scenario.path
     if resolution_m is not None and resolution_m != scenario.grid.resolution_m:
@@ -191,12 +224,15 @@ def build_problem(
         if cspace.occupied[tuple(ij)]:
             raise TaskError(f"{where}: {label} is too close to an obstacle for the chair")
         goal[tuple(ij)] = True
+    task = scenario.task
+    start = np.asarray(task.start_xy_m, float) if task.start_xy_m is not None else None
+    kinds: tuple[str, ...] = ()
+    if not goal.any() and places_as_goals:
+        goal, kinds = _places_as_goals(cspace, start, where)
     if not goal.any():
         raise TaskError(f"{where}: no goal: give [task] goal_xy_m (or G cells in [grid] cells)")
     goal_xy = grid.ij_to_xy_m(np.argwhere(goal))
-    task = scenario.task
-    start = np.asarray(task.start_xy_m, float) if task.start_xy_m is not None else None
-    problem = PlanningProblem(scenario, grid, cspace, goal, goal_xy, start, task.start_yaw_rad, inflation)
+    problem = PlanningProblem(scenario, grid, cspace, goal, goal_xy, start, task.start_yaw_rad, inflation, kinds)
     if start is not None:
         problem.check_start(start)
     return problem

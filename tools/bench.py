@@ -134,14 +134,21 @@ def markdown(result: dict) -> str:
     ]
     for r in result["learner_scale"]:
         room = r.get("region") == "demos"
+        ratios = (
+            f"{r['ratio_to_one_solve']:.2f} | {r['ratio_to_naive_splu']:.2f} | {r['peak_rss_gb']:.2f}"
+            if room
+            else " |  | "
+        )
         lines.append(
-            f"| {r['scene']} | {r['rows']}x{r['cols']} | {r['cells']} | {r.get('region_cells', '') if room else 'all'} | "
-            f"{r['evaluations']} | {r['seconds']:.2f} | {r.get('stop_reason', '')} | "
-            f"{r['ratio_to_one_solve'] if room else ''} | {r['ratio_to_naive_splu'] if room else ''} | {r.get('peak_rss_gb', '')} |"
+            f"| {r['scene']} | {r['rows']}x{r['cols']} | {r['cells']} | {r['region_cells'] if room else 'all'} | "
+            f"{r['evaluations']} | {r['seconds']:.2f} | {r.get('stop_reason', '')} | {ratios} |"
         )
     lines += [
         "",
-        "**Solvers** (t = 0; `valid` = share of goal-connected cells whose extracted path reaches a goal)",
+        "**Solvers** (t = 0; `valid` = share of goal-connected cells whose extracted path reaches a goal; "
+        "naive splu = scipy's `splu` with default options and one solve of the same generic system, timed in the same run: "
+        "no peeling, so on the mazes its field underflows where `direct` peels; `direct` orders by SuperLU's minimum degree, "
+        "`ND` by `planner/ordering.py`)",
         "",
         "| map | cells | naive splu s | direct s | direct / naive | direct, ND order s | ND / naive | direct valid | direct-phi valid | sor s | sor valid | sor converged |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",

@@ -15,6 +15,7 @@ import statistics
 import time
 import warnings
 from pathlib import Path
+from queue import Empty
 
 import numpy as np
 import scipy.sparse as sp
@@ -26,6 +27,7 @@ from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
 from hfnav.planner.field import assemble, goal_connected, solve_field, weights
 from hfnav.planner.grid import load_epic_png
 from hfnav.planner.learn import LearnSettings, learn
+from hfnav.planner.region import learning_region
 
 __all__ = ["naive_splu_seconds", "room_learning", "wall_following_demo"]
 
@@ -102,6 +104,7 @@ def _room_learning_child(map_path: str, seed: int, length_m: float, queue) -> No
     t0 = time.perf_counter()
     res = learn(occ, goal, sup, settings)
     seconds = time.perf_counter() - t0
+    region = learning_region(goal_connected(occ, goal) & ~goal, sup.cells, margin_cell=settings.region_margin_cell)
     queue.put(
         {
             "seconds": seconds,
@@ -110,7 +113,7 @@ def _room_learning_child(map_path: str, seed: int, length_m: float, queue) -> No
             "converged": res.converged,
             "stop_reason": res.stop_reason,
             "demo_length_m": float(np.hypot(*np.diff(demo, axis=0).T).sum() * RESOLUTION_M),
-            "region_cells": int(np.any(res.params != 0, axis=0).sum()),
+            "region_cells": int(region.sum()),
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
         }
     )
@@ -129,7 +132,15 @@ def room_learning(map_path: Path, rng: np.random.Generator, *, length_m: float =
         queue = ctx.Queue()
         proc = ctx.Process(target=_room_learning_child, args=(str(map_path), seed, length_m, queue))
         proc.start()
-        runs.append(queue.get())
+        while True:
+            try:
+                runs.append(queue.get(timeout=5.0))
+                break
+            except Empty:
+                if not proc.is_alive():
+                    raise RuntimeError(
+                        f"room learning on {map_path.name} ended without a result (exit code {proc.exitcode})"
+                    ) from None
         proc.join()
     grid, goal = load_epic_png(map_path)
     naive = statistics.median(naive_splu_seconds(grid.occupied, goal) for _ in range(repeats))

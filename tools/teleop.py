@@ -140,7 +140,7 @@ def main(args) -> int:
         rrd_path = args.out.with_suffix(".rrd")
         rrd_tmp = outputs.add(rrd_path)
         with World(scenario, gui=(kind == "gui")) as world:
-            problem = build_problem(scenario, world=world)
+            problem = build_problem(scenario, world=world, places_as_goals=args.assist != "off")
             source = script or _source(kind, scenario, world)
             assistant = None
             if args.assist != "off":
@@ -164,6 +164,15 @@ def main(args) -> int:
                     else {}
                 ),
                 **({"assist_field": str(args.profile or "generic")} if args.assist == "blend" else {}),
+                **(
+                    {
+                        "assist_goals": "; ".join(
+                            f"{k} ({x:.2f}, {y:.2f})" for k, (x, y) in zip(problem.place_kinds, problem.goal_xy_m, strict=True)
+                        )
+                    }
+                    if problem.place_kinds
+                    else {}
+                ),
                 "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; "
                 "v_mps m/s; omega_radps rad/s",
             }

@@ -150,3 +150,33 @@ def test_blend_never_drives_faster_than_asked(two_goals):
         assert 0.0 <= step.executed[0] <= user[0] + 1e-12
         v, w = step.executed
         xy, yaw = xy + v / 30 * np.array([math.cos(yaw), math.sin(yaw)]), yaw + w / 30
+
+
+def test_with_no_goal_the_assist_infers_among_the_rooms_and_doorways():
+    from hfnav.sim.planning import TaskError
+    from tests.conftest import SCENARIOS
+
+    sc = load_scenario(SCENARIOS / "apartment_free.toml")
+    with pytest.raises(TaskError, match="no goal"):
+        build_problem(sc)
+    problem = build_problem(sc, places_as_goals=True)
+    kinds = problem.place_kinds
+    assert kinds.count("room") == 3 and kinds.count("door") == 3 and len(kinds) == len(problem.goal_xy_m)
+    # Drive from the living room toward the kitchen's doorway (x 5, y 0.9-2.1): the belief goes to
+    # the places that way (the doorway, the kitchen behind it and the kitchen's far doorway share
+    # the route until it parts), then, driving on toward the kitchen, to the kitchen.
+    goals, kind = problem.goal_xy_m, np.array(kinds)
+    doors, rooms = np.flatnonzero(kind == "door"), np.flatnonzero(kind == "room")
+    door = doors[np.argmin(np.hypot(*(goals[doors] - (5.0, 1.5)).T))]
+    kitchen = rooms[np.argmin(np.hypot(*(goals[rooms] - (7.5, 1.8)).T))]
+    far_door = doors[np.argmin(np.hypot(*(goals[doors] - (7.8, 3.5)).T))]
+    assert abs(goals[door, 0] - 5.0) < 0.5 and 0.9 < goals[door, 1] < 2.1
+    assert goals[kitchen, 0] > 5.0 and goals[kitchen, 1] < 3.5 and goals[far_door, 1] > 3.0
+    assistant = build_assistant(problem, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.0, 1.2), 0.0, _toward(goals[door]), 4.0)
+    last = steps[-1][0].belief
+    assert last[door] + last[kitchen] + last[far_door] > 0.8
+    _, xy, yaw = steps[-1]
+    steps = _drive(assistant, xy, yaw, _toward(goals[kitchen]), 5.0)
+    assert steps[-1][0].belief.argmax() == kitchen and steps[-1][0].belief[kitchen] > 0.6
+    assert max(s.weight for s, _, _ in steps) > 0.3  # and it helps once it is sure

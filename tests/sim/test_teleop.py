@@ -202,3 +202,23 @@ def test_demo_csv_validation(tmp_path):
     p.write_text("t_s,x_m,y_m,yaw_rad\n0,0,0,0\n1,0,x,0\n")
     with pytest.raises(DemoCsvError, match="non-numeric"):
         read_demo_csv(p)
+
+
+def test_assisted_teleop_in_a_scene_without_a_goal_names_its_places(tmp_path):
+    """No goal: with --assist the rooms and doorways are the candidates, recorded in the header;
+    without it the missing goal is one clear line."""
+    script = tmp_path / "s.script"
+    script.write_text("0.0 set 0.5 0.0\n3.0 quit\n")
+    out = tmp_path / "free.csv"
+    base = [sys.executable, "-m", "hfnav.tools.cli", "teleop", str(SCENARIOS / "apartment_free.toml")]
+    run = dict(cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    proc = subprocess.run([*base, "--out", str(out), "--input", f"script:{script}", "--assist", "blend"], **run)
+    assert proc.returncode == 0, proc.stderr
+    rec = read_demo_csv(out)
+    places = rec.header["assist_goals"].split("; ")
+    assert sum(p.startswith("room") for p in places) == 3 and sum(p.startswith("door") for p in places) == 3
+    assert rec.xy_m[-1][0] > rec.xy_m[0][0] + 0.5  # it drove
+    other = tmp_path / "plain.csv"
+    proc = subprocess.run([*base, "--out", str(other), "--input", f"script:{script}"], **run)
+    assert proc.returncode == 2 and "no goal" in proc.stderr and "Traceback" not in proc.stderr
+    assert not other.exists()
