@@ -167,7 +167,8 @@ def main(args) -> int:
                 **(
                     {
                         "assist_goals": "; ".join(
-                            f"{k} ({x:.2f}, {y:.2f})" for k, (x, y) in zip(problem.place_kinds, problem.goal_xy_m, strict=True)
+                            f"{k} ({x:.2f}, {y:.2f})"
+                            for k, (x, y) in zip(problem.place_kinds, problem.goal_xy_m, strict=True)
                         )
                     }
                     if problem.place_kinds
