@@ -15,11 +15,14 @@ The module is built from pure stages, as a boundary-value problem: parameters ->
     keeps the M-matrix structure (symmetric ordering, no pivoting). Forward and backward
     substitution then only add non-negative terms, so every value is accurate to a few
     ulps *relative to itself*, however small. Where ``u`` would underflow float64 (long
-    mazes decay by about ``exp(-pi / width)`` per cell), the field is *peeled*: cells below
-    ``1e-250`` are solved again with the accepted cells around them as Dirichlet data,
-    rescaled to order one, and so on. The field is stored as ``log u``, which has no floor.
-    The feedback of a peeled region on its interface is below ``1e-308 / 1e-250`` relative,
-    far under round-off.
+    mazes decay by about ``exp(-pi / width)`` per cell), the field is *peeled*: each solve
+    scales its Dirichlet data so that the largest is ``1e300``, accepts the cells above
+    ``1e-280``, and solves the rest again with the accepted cells around them as Dirichlet
+    data, and so on: 580 decades a round. Nothing overflows: the solution is at most its
+    largest Dirichlet value, and the substitutions' partial sums at most the solution (the
+    factors of an M-matrix have ``u_ii <= 1``). Values flushed below ``1e-308`` change an
+    accepted one by under ``1e-308 / 1e-280`` relative, far under round-off. The field is
+    stored as ``log u``, which has no floor.
 ``direct-phi``
     The paper's convention (obstacles 1, goal 0) with the same direct solve, kept to show
     why the default exists: far from the goal ``phi`` rounds to 1.0 and descent is lost.
@@ -62,7 +65,8 @@ NEIGHBOUR_OFFSETS_IJ = ((0, -1), (0, 1), (-1, 0), (1, 0))
 SOLVERS = ("direct", "direct-phi", "sor")
 
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
-_PEEL_ACCEPT = 1e-250
+_PEEL_TOP = 1e300
+_PEEL_ACCEPT = 1e-280
 
 
 def weights(params: np.ndarray) -> np.ndarray:
@@ -364,7 +368,7 @@ def _solve_direct_u(occupied, goal, reachable, w, ordering="mmd") -> tuple[np.nd
     while pending.any():
         known = reachable & ~pending
         interface = known & ndimage.binary_dilation(pending, _FOUR_CONNECTED)
-        log_scale = log_u[interface].max()
+        log_scale = log_u[interface].max() - np.log(_PEEL_TOP)
         dirichlet = np.zeros(occupied.shape)
         with np.errstate(under="ignore"):
             dirichlet[interface] = np.exp(log_u[interface] - log_scale)

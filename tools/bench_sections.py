@@ -188,7 +188,10 @@ def bench_solver(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     for name, occ, goal in maps + [(n, g.occupied, goal) for n, g, goal in epic]:
         cells = int(occ.size)
         naive_s = statistics.median(naive_splu_seconds(occ, goal) for _ in range(5 if cells <= 20_000 else 3))
-        rows.append({"map": name, "cells": cells, "method": "splu-naive", "seconds": round(naive_s, 5)})
+        # A linear solve only, not a field: no peeling, no validity.
+        rows.append(
+            {"map": name, "cells": cells, "method": "splu-naive", "seconds": round(naive_s, 5), "valid_fraction": None}
+        )
         for method in ("direct", "direct-nd", "direct-phi", "sor"):
             repeats = 5 if cells <= 20_000 and method != "sor" else 1
             settings = SorSettings(relaxation=1.9, residual=1e-12, max_sweeps=100_000, max_seconds=sor_budget)

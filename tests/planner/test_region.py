@@ -151,21 +151,25 @@ def test_reduced_system_is_an_m_matrix_with_a_non_negative_right_side(rng):
     np.testing.assert_allclose(u[obj.cell_padded] * scale, field.u.flat[obj.cells], rtol=1e-10)
 
 
+def obj_cells_region(occ, goal, sup):
+    return region_of(occ, goal, sup, margin=2)
+
+
 def test_region_learns_on_a_map_whose_field_needs_peeling():
-    # A one-cell corridor decays by about 0.27 per cell: 700 cells fall far below 1e-250.
-    rows, length = 3, 700
+    # A one-cell corridor decays by about 0.27 per cell: 1400 cells fall to about 1e-800.
+    rows, length = 3, 1400
     occ = np.ones((rows, length), bool)
     occ[1, :] = False
     goal = np.zeros_like(occ)
     goal[1, 0] = True
     # A wider stretch, deep in the corridor, where a demonstration keeps to one side.
     occ = np.pad(occ, ((2, 2), (0, 0)), constant_values=True)
-    occ[2:5, 600:660] = False
+    occ[2:5, 1300:1360] = False
     goal = np.pad(goal, ((2, 2), (0, 0)))
-    demo = np.array([[655.0, 4.0], [610.0, 4.0], [602.0, 3.0], [599.0, 3.0]])
+    demo = np.array([[1355.0, 4.0], [1310.0, 4.0], [1302.0, 3.0], [1299.0, 3.0]])
     sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(radius_cell=1.0))
     field = solve_field(occ, goal)
-    assert field.rounds > 1 and field.log_u[field.reachable].min() < np.log(1e-250)
+    assert field.rounds > 1 and field.log_u[obj_cells_region(occ, goal, sup)].max() < np.log(1e-300)
     with pytest.raises(LearningError, match="1e-250"):
         learn(occ, goal, sup, LearnSettings(region="map", max_evaluations=3))
     obj = make_objective(occ, goal, sup, LearnSettings(region="demos", region_margin_cell=2))
