@@ -18,7 +18,9 @@ The module is built from pure stages, as a boundary-value problem: parameters ->
     mazes decay by about ``exp(-pi / width)`` per cell), the field is *peeled*: each solve
     scales its Dirichlet data so that the largest is ``1e300``, accepts the cells above
     ``1e-280``, and solves the rest again with the accepted cells around them as Dirichlet
-    data, and so on: 580 decades a round. Nothing overflows: the solution is at most its
+    data, and so on: 580 decades a round. After the first round, each round solves only a
+    band of the pending cells next to the accepted ones, with a computed bound on what the
+    cells beyond it could change (:func:`_solve_direct_u`). Nothing overflows: the solution is at most its
     largest Dirichlet value, and the substitutions' partial sums at most the solution (the
     factors of an M-matrix have ``u_ii <= 1``). Values flushed below ``1e-308`` change an
     accepted one by under ``1e-308 / 1e-280`` relative, far under round-off. The field is
@@ -67,6 +69,9 @@ SOLVERS = ("direct", "direct-phi", "sor")
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 _PEEL_TOP = 1e300
 _PEEL_ACCEPT = 1e-280
+# A later round's band: twice as deep as the previous round reached, at least 64 steps.
+_PEEL_DEPTH_FACTOR = 2.0
+_PEEL_MIN_DEPTH = 64
 
 
 def weights(params: np.ndarray) -> np.ndarray:
@@ -175,6 +180,15 @@ def _padded_neighbour_index(shape: tuple[int, int], cells: np.ndarray) -> np.nda
     return np.stack([centre + di * padded_cols + dj for di, dj in NEIGHBOUR_OFFSETS_IJ])
 
 
+def _dirichlet_rhs(unknown, nbr, wn, dirichlet) -> np.ndarray:
+    """``b``: each unknown's weighted Dirichlet values of its known neighbours (the border is 0)."""
+    padded_value = np.pad(np.where(unknown, 0.0, dirichlet), 1).ravel()
+    b = np.zeros(nbr.shape[1])
+    for k in range(4):
+        b += wn[k] * padded_value[nbr[k]]
+    return b
+
+
 def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> LinearSystem:
     """Build ``A x = b`` for the cells in ``unknown``.
 
@@ -195,12 +209,9 @@ def assemble(unknown: np.ndarray, dirichlet: np.ndarray, w: np.ndarray) -> Linea
     index = padded[1:-1, 1:-1].copy()
     padded = padded.ravel()
     nbr = _padded_neighbour_index(shape, cells)
-    padded_value = np.pad(np.where(unknown, 0.0, dirichlet), 1).ravel()
     wn = w.reshape(4, -1)[:, cells]
     col = padded[nbr]
-    b = np.zeros(n)
-    for k in range(4):
-        b += wn[k] * padded_value[nbr[k]]
+    b = _dirichlet_rhs(unknown, nbr, wn, dirichlet)
     # CSC column by column, built directly (a COO or CSR conversion would sort millions of
     # entries). Column j holds A[i, j] = -w_{i -> j} for each unknown neighbour i of j, where
     # i -> j is the direction opposite to j -> i; rows in increasing order: the neighbour
@@ -360,23 +371,79 @@ class HarmonicField:
         return self.phi if self.phi is not None else -np.expm1(self.log_u)
 
 
+def _steps_from(sources: np.ndarray, through: np.ndarray, limit: int) -> np.ndarray:
+    """4-connected steps from the ``sources`` cells to each ``through`` cell, within ``through``;
+    ``inf`` beyond ``limit`` steps or where not reached. Shape (rows, cols)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    rows, cols = through.shape
+    cells = np.flatnonzero(through)
+    index = np.full(through.size, -1, np.int64)
+    index[cells] = np.arange(cells.size)
+    index = index.reshape(through.shape)
+    heads, tails = [], []
+    for di, dj in ((0, 1), (1, 0)):
+        both = through[: rows - di, : cols - dj] & through[di:, dj:]
+        i, j = np.nonzero(both)
+        heads.append(index[i, j])
+        tails.append(index[i + di, j + dj])
+    # A virtual source one step before every cell beside a source.
+    start = index[through & ndimage.binary_dilation(sources, _FOUR_CONNECTED)]
+    root = cells.size
+    heads.append(np.full(start.size, root))
+    tails.append(start)
+    h, t = np.concatenate(heads), np.concatenate(tails)
+    graph = sp.csr_matrix((np.ones(h.size), (h, t)), shape=(root + 1, root + 1))
+    dist = dijkstra(graph, directed=False, indices=root, limit=float(limit))
+    out = np.full(through.shape, np.inf)
+    out.flat[cells] = dist[:root]
+    return out
+
+
 def _solve_direct_u(occupied, goal, reachable, w, ordering="mmd") -> tuple[np.ndarray, int]:
+    """Peeling (module docstring), each round on a band of the pending cells.
+
+    The first round solves every pending cell. Later rounds solve only the pending cells within
+    ``depth`` steps of the accepted ones, ``depth`` twice the deepest cell the previous round
+    accepted, with the cells beyond held at 0. That is exact where accepted: the field beyond
+    the band is at most the largest Dirichlet value, so the band's error is at most ``H``, the
+    band's field with the cells beyond it at that value and the accepted cells at 0 (one more
+    solve with the same factors). A cell is accepted only where ``H`` is below ``1e-16`` of its
+    value; if none is, the band is doubled.
+    """
     log_u = np.full(occupied.shape, -np.inf)
     log_u[goal] = 0.0
     pending = reachable & ~goal
     rounds = 0
+    depth = None  # the whole pending set
     while pending.any():
         known = reachable & ~pending
         interface = known & ndimage.binary_dilation(pending, _FOUR_CONNECTED)
+        band, beyond, steps = pending, None, None
+        if depth is not None:
+            steps = _steps_from(interface, pending, depth)
+            band = pending & (steps <= depth)
+            if band.sum() < pending.sum():
+                beyond = pending & ~band & ndimage.binary_dilation(band, _FOUR_CONNECTED)
         log_scale = log_u[interface].max() - np.log(_PEEL_TOP)
         dirichlet = np.zeros(occupied.shape)
         with np.errstate(under="ignore"):
             dirichlet[interface] = np.exp(log_u[interface] - log_scale)
-        system = assemble(pending, dirichlet, w)
+        system = assemble(band, dirichlet, w)
+        lu = factorize_system(system, occupied.shape, ordering=ordering)
         with np.errstate(under="ignore"):
-            v = factorize_system(system, occupied.shape, ordering=ordering).solve(system.b)
+            v = lu.solve(system.b)
         rounds += 1
         accept = v > _PEEL_ACCEPT
+        if beyond is not None:
+            cap = np.where(beyond, _PEEL_TOP, 0.0)
+            wn = w.reshape(4, -1)[:, system.cells]
+            with np.errstate(under="ignore"):
+                bound = lu.solve(_dirichlet_rhs(band, system.neighbour_index, wn, cap))
+            accept &= bound < 1e-16 * v
+            if not accept.any():
+                depth *= 2
+                continue
         if not accept.any():
             # Pathologically small weights: take the largest values and go on peeling.
             accept = v >= v.max() if v.max() > 0 else np.zeros_like(accept)
@@ -385,6 +452,14 @@ def _solve_direct_u(occupied, goal, reachable, w, ordering="mmd") -> tuple[np.nd
         cells = system.cells[accept]
         log_u.flat[cells] = np.log(v[accept]) + log_scale
         pending.flat[cells] = False
+        if pending.any():
+            if steps is None:  # steps within the accepted cells: at least those through any
+                accepted = np.zeros(occupied.shape, bool)
+                accepted.flat[cells] = True
+                steps = _steps_from(interface, accepted, np.inf)
+            reached = steps.flat[cells]
+            deepest = np.max(reached[np.isfinite(reached)], initial=0)
+            depth = int(max(_PEEL_MIN_DEPTH, _PEEL_DEPTH_FACTOR * deepest))
     return log_u, rounds
 
 

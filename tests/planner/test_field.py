@@ -137,8 +137,9 @@ def _corridor_exact_log_u(n: int) -> np.ndarray:
     return np.where(m > 0, log_sinh(np.maximum(m, 1) * a), -np.inf) - log_sinh((n + 1) * a)
 
 
-def test_peeling_stays_exact_far_below_float64():
-    n = 1500  # u falls to about 10^-858, far below the smallest float64
+@pytest.mark.parametrize("n", [1500, 6000])
+def test_peeling_stays_exact_far_below_float64(n):
+    # u falls to about 10^-858 (two rounds) or 10^-3431 (seven, the later ones on bands)
     occ = np.ones((3, n + 3), bool)
     occ[1, 1 : n + 2] = False
     goal = np.zeros_like(occ)
@@ -148,8 +149,27 @@ def test_peeling_stays_exact_far_below_float64():
     exact = _corridor_exact_log_u(n)
     got = f.log_u[1, 1 : n + 2]
     np.testing.assert_allclose(got[:-1], exact[:-1], rtol=1e-10)
-    assert got.min() < -1900  # natural log: u ~ 1e-858
+    assert got.min() < -1900 * n / 1500  # natural log
+    assert f.rounds >= n // 1000
     assert (np.diff(got) < 0).all()
+
+
+def test_peeling_on_too_short_bands_stays_exact(monkeypatch):
+    """Bands shorter than a round's reach: the bound keeps the cells near the cut out, and the
+    field is still exact."""
+    import hfnav.planner.field as field_module
+
+    monkeypatch.setattr(field_module, "_PEEL_DEPTH_FACTOR", 0.4)
+    monkeypatch.setattr(field_module, "_PEEL_MIN_DEPTH", 8)
+    n = 2500
+    occ = np.ones((3, n + 3), bool)
+    occ[1, 1 : n + 2] = False
+    goal = np.zeros_like(occ)
+    goal[1, 1] = True
+    f = solve_field(occ, goal)
+    exact = _corridor_exact_log_u(n)
+    np.testing.assert_allclose(f.log_u[1, 1 : n + 1], exact[:-1], rtol=1e-10)
+    assert f.rounds > 5  # many short bands
 
 
 def test_unreachable_cells_are_marked():
