@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 from scipy.optimize import minimize
 
 from hfnav.planner.demos import Supervision
@@ -39,6 +40,9 @@ __all__ = [
 ]
 
 _TINY_U = 1e-250
+# Cells around a learning region held in its dense coupling: 6000 cells are 0.9 GB in three copies.
+REGION_MAX_COUPLED = 6000
+_FOUR = ndimage.generate_binary_structure(2, 1)
 
 
 class LearningError(ValueError):
@@ -101,8 +105,8 @@ class LearnSettings:
     def __post_init__(self) -> None:
         if self.region not in ("auto", "map", "demos"):
             raise ValueError(f"region must be 'auto', 'map' or 'demos', got {self.region!r}")
-        if self.region_margin_cell < 1 or self.region_auto_cells < 0:
-            raise ValueError("region_margin_cell must be >= 1 and region_auto_cells >= 0")
+        if not 1 <= self.region_margin_cell <= 10_000 or self.region_auto_cells < 0:
+            raise ValueError("region_margin_cell must be in 1..10000 and region_auto_cells >= 0")
         if self.optimizer not in ("lbfgs", "gd"):
             raise ValueError(f"optimizer must be 'lbfgs' or 'gd', got {self.optimizer!r}")
         if not self.power >= 1:
@@ -378,6 +382,16 @@ def make_objective(occupied, goal, supervision: Supervision, settings: LearnSett
     region = learning_region(unknown, supervision.cells, margin_cell=settings.region_margin_cell)
     if not region.any():
         raise LearningError("no supervised cell is connected to a goal")
+    # The outside is coupled to the region through a dense block over the cells around it
+    # (and, on large maps, a grid line that splits the outside): bound its size.
+    coupled = int((unknown & ~region & ndimage.binary_dilation(region, _FOUR)).sum()) + max(occupied.shape)
+    if coupled > REGION_MAX_COUPLED:
+        if settings.region == "auto":
+            return FieldObjective(occupied, goal, supervision, **kw)
+        raise LearningError(
+            f"the learning region is bordered by {coupled:,} cells, more than the {REGION_MAX_COUPLED:,} its dense "
+            f'coupling can hold ({coupled**2 * 8 * 3 / 1e9:.1f} GB); use region = "map" or a smaller region_margin_cell'
+        )
     return RegionObjective(occupied, goal, supervision, region, **kw)
 
 

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hfnav.planner.demos import DemoError, Supervision, SupervisionSettings, first_crossing, supervision_from_demos
-from hfnav.planner.learn import LearnResult, LearnSettings, learn
+from hfnav.planner.learn import LearningError, LearnResult, LearnSettings, learn
 from hfnav.planner.paper_baseline import learn_paper
 from hfnav.planner.profile import KINDS, GridFingerprint, Profile
 from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
@@ -141,11 +141,14 @@ def learn_cells(
     settings = settings or spec.settings
     sup = supervision_for(problem, demos, supervision or spec.supervision)
     occ = problem.cspace.occupied
-    if method == "paper":
-        if settings.optimizer != "gd":
-            settings = LearnSettings(**{**asdict(settings), "optimizer": "gd"})
-        return learn_paper(occ, problem.goal, sup, settings, progress=progress)
-    return learn(occ, problem.goal, sup, settings, progress=progress)
+    try:
+        if method == "paper":
+            if settings.optimizer != "gd":
+                settings = LearnSettings(**{**asdict(settings), "optimizer": "gd"})
+            return learn_paper(occ, problem.goal, sup, settings, progress=progress)
+        return learn(occ, problem.goal, sup, settings, progress=progress)
+    except LearningError as exc:
+        raise LearningError(f"{problem.scenario.path}: {exc}") from None
 
 
 def _provenance(items, model: str, fit, **extra) -> dict:
@@ -238,7 +241,10 @@ def learn_profile(
     default_sup = TRANSFER_SUPERVISION if model == "features-axis" else TRAVEL_SUPERVISION
     sups = [(p, supervision_for(p, demos, supervision or default_sup)) for p, demos in items]
     if model == "features-axis":
-        fit = fit_feature_model([(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups])
+        try:
+            fit = fit_feature_model([(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups])
+        except LearningError as exc:
+            raise LearningError(f"{', '.join(str(p.scenario.path) for p, _ in items)}: {exc}") from None
         profile = Profile(
             "features-axis", data=fit.model.to_arrays(), provenance=_provenance(items, model, fit), **common
         )
@@ -246,7 +252,13 @@ def learn_profile(
                        np.zeros(0), np.zeros(0, int))  # fmt: skip
     scenes = [TravelScene(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups]
     travel = travel or TravelFitSettings()
-    fit = (fit_travel_model if model == "features" else fit_travel_cells)(scenes, settings=travel, progress=progress)
+    try:
+        fit = (fit_travel_model if model == "features" else fit_travel_cells)(
+            scenes, settings=travel, progress=progress
+        )
+    except LearningError as exc:
+        names = ", ".join(str(p.scenario.path) for p, _ in items)
+        raise LearningError(f"{names}: {exc}") from None
     data = fit.profile.to_arrays()
     extra = {"fit_settings": asdict(travel), "supervision": asdict(supervision or default_sup)}
     profile = Profile(model, data=data, provenance=_provenance(items, model, fit, **extra), **common)

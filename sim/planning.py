@@ -145,21 +145,25 @@ def _places_as_goals(cspace: OccupancyGrid, start, where) -> tuple[np.ndarray, t
     from hfnav.planner.places import find_places
 
     places = find_places(cspace.occupied, cspace.resolution_m)
-    keep = np.ones(len(places.ij), bool)
+    ij, kinds = places.ij, places.kind
     if start is not None:
-        ij = cspace.xy_m_to_ij(start)
-        if cspace.contains_ij(ij) and not cspace.occupied[tuple(ij)]:
+        s_ij = cspace.xy_m_to_ij(start)
+        if cspace.contains_ij(s_ij) and not cspace.occupied[tuple(s_ij)]:
             labels, _ = ndimage.label(~cspace.occupied, structure=ndimage.generate_binary_structure(2, 1))
-            keep = labels[places.ij[:, 0], places.ij[:, 1]] == labels[tuple(ij)]
-    goal = np.zeros(cspace.shape, bool)
-    kept = places.ij[keep]
-    goal[kept[:, 0], kept[:, 1]] = True
-    # Goal cells are read back in row-major order: the kinds follow that order.
-    order = np.lexsort((kept[:, 1], kept[:, 0]))
-    kinds = tuple(np.array(places.kind, dtype=object)[keep][order])
-    if not goal.any():
+            mine = labels == labels[tuple(s_ij)]
+            keep = mine[ij[:, 0], ij[:, 1]]
+            ij, kinds = ij[keep], tuple(k for k, kept in zip(kinds, keep, strict=True) if kept)
+            if not len(ij):
+                # No room or doorway reachable (a closet, a corridor): the most open cell the start reaches.
+                clearance = ndimage.distance_transform_edt(np.pad(mine, 1))[1:-1, 1:-1]
+                ij, kinds = np.array([np.unravel_index(np.argmax(clearance), clearance.shape)]), ("open",)
+    if not len(ij):
         raise TaskError(f"{where}: no goal given, and no room or doorway found for shared control to aim at")
-    return goal, kinds
+    goal = np.zeros(cspace.shape, bool)
+    goal[ij[:, 0], ij[:, 1]] = True
+    # Goal cells are read back in row-major order: the kinds follow that order.
+    order = np.lexsort((ij[:, 1], ij[:, 0]))
+    return goal, tuple(np.array(kinds, dtype=object)[order])
 
 
 def build_problem(
@@ -188,7 +192,8 @@ def build_problem(
     places_as_goals : bool
         For a scenario that names no goal: take the room centres and doorways of its C-space
         (:func:`hfnav.planner.places.find_places`) that the start reaches as its goals, for
-        shared control to infer among. A scenario's own goals always come first.
+        shared control to infer among, or, where it reaches none, its most open cell
+        (``"open"``). A scenario's own goals always win.
     """
     where = scenario.path
     if resolution_m is not None and resolution_m != scenario.grid.resolution_m:

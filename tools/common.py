@@ -15,6 +15,8 @@ __all__ = [
     "available_memory_bytes",
     "check_memory",
     "check_writable_dir",
+    "missing_dirs",
+    "remove_empty_dirs",
     "memory_limit_cells",
     "finite_float",
     "non_negative_float",
@@ -70,6 +72,24 @@ class Progress:
             self._draw(self.total)
             sys.stderr.write("\n")
             sys.stderr.flush()
+
+
+def missing_dirs(path: str | os.PathLike) -> list[Path]:
+    """The folders of ``path`` that do not exist yet, deepest first (what a ``mkdir -p`` creates)."""
+    path, out = Path(path).absolute(), []
+    while not path.exists() and path != path.parent:
+        out.append(path)
+        path = path.parent
+    return out
+
+
+def remove_empty_dirs(dirs: list[Path]) -> None:
+    """Remove ``dirs`` (deepest first) while they are empty: undo a failed command's ``mkdir -p``."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:
+            return
 
 
 def check_writable_dir(path: str | os.PathLike) -> Path:

@@ -23,7 +23,16 @@ from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.world import World
-from hfnav.tools.common import InputError, Progress, check_writable_dir, memory_limit_cells, non_negative_float, seed
+from hfnav.tools.common import (
+    InputError,
+    Progress,
+    check_writable_dir,
+    memory_limit_cells,
+    missing_dirs,
+    non_negative_float,
+    remove_empty_dirs,
+    seed,
+)
 from hfnav.tools.learn import add_learning_options, learn_with_progress, summary, training_demos
 from hfnav.tools.output import OutputSet, write_json
 
@@ -56,6 +65,15 @@ def _start(problem, demos) -> tuple[np.ndarray, float]:
 
 
 def main(args) -> int:
+    created = missing_dirs(args.out)
+    try:
+        return _main(args)
+    except BaseException:
+        remove_empty_dirs(created)  # a failed run leaves no empty folders behind
+        raise
+
+
+def _main(args) -> int:
     from hfnav.sim.rerun_log import RunLog
     from hfnav.tools.figures import fields_figure, learning_figure
 

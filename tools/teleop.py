@@ -140,7 +140,8 @@ def main(args) -> int:
         rrd_path = args.out.with_suffix(".rrd")
         rrd_tmp = outputs.add(rrd_path)
         with World(scenario, gui=(kind == "gui")) as world:
-            problem = build_problem(scenario, world=world, places_as_goals=args.assist != "off")
+            # A scene without goals can be driven anywhere; its places are what the assist infers among.
+            problem = build_problem(scenario, world=world, places_as_goals=True)
             source = script or _source(kind, scenario, world)
             assistant = None
             if args.assist != "off":
@@ -171,7 +172,7 @@ def main(args) -> int:
                             for k, (x, y) in zip(problem.place_kinds, problem.goal_xy_m, strict=True)
                         )
                     }
-                    if problem.place_kinds
+                    if problem.place_kinds and args.assist != "off"
                     else {}
                 ),
                 "units": "t_s seconds; x_m y_m metres (world, axle midpoint, ground truth); yaw_rad radians; "

@@ -229,3 +229,15 @@ def test_solve_field_in_nested_dissection_order_equals_minimum_degree(rng):
     np.testing.assert_allclose(b.log_u[finite], a.log_u[finite], rtol=0, atol=1e-11)
     with pytest.raises(ValueError, match="ordering must be one of"):
         solve_field(occ, goal, ordering="metis")
+
+
+def test_a_region_too_wide_for_its_dense_coupling_is_refused_or_learned_on_the_map(rng, monkeypatch):
+    import hfnav.planner.learn as learn_module
+
+    occ, goal, sup = corridor_problem(rng, n=30)
+    monkeypatch.setattr(learn_module, "REGION_MAX_COUPLED", 10)
+    with pytest.raises(LearningError, match="bordered by"):
+        make_objective(occ, goal, sup, LearnSettings(region="demos"))
+    assert isinstance(make_objective(occ, goal, sup, LearnSettings(region_auto_cells=0)), FieldObjective)
+    with pytest.raises(ValueError, match="region_margin_cell must be in 1..10000"):
+        LearnSettings(region_margin_cell=2**63)

@@ -62,7 +62,7 @@ def test_minimal_scenario_and_goal_lists(tmp_path):
         (lambda t: t + "\n[[demos]]\nfile = 'a.csv'\ncells_rc = [[1, 2], [2, 3]]\n", "exactly one of file or cells_rc"),
         (lambda t: t + "\n[learn.supervision]\nmode = 'blob'\n", "mode must be"),
         (lambda t: t + "\n[learn.optimizer]\nregion = 'room'\n", "region must be"),
-        (lambda t: t + "\n[learn.optimizer]\nregion_margin_cell = 0\n", "region_margin_cell must be >= 1"),
+        (lambda t: t + "\n[learn.optimizer]\nregion_margin_cell = 0\n", "region_margin_cell must be in 1..10000"),
     ],
 )
 def test_invalid_scenarios_name_file_and_key(tmp_path, edit, message):

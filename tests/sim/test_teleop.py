@@ -218,7 +218,8 @@ def test_assisted_teleop_in_a_scene_without_a_goal_names_its_places(tmp_path):
     places = rec.header["assist_goals"].split("; ")
     assert sum(p.startswith("room") for p in places) == 3 and sum(p.startswith("door") for p in places) == 3
     assert rec.xy_m[-1][0] > rec.xy_m[0][0] + 0.5  # it drove
+    # Unassisted, a scene without a goal is simply driven; the header lists no places.
     other = tmp_path / "plain.csv"
     proc = subprocess.run([*base, "--out", str(other), "--input", f"script:{script}"], **run)
-    assert proc.returncode == 2 and "no goal" in proc.stderr and "Traceback" not in proc.stderr
-    assert not other.exists()
+    assert proc.returncode == 0, proc.stderr
+    assert "assist_goals" not in read_demo_csv(other).header

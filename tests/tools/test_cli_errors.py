@@ -75,7 +75,7 @@ def test_start_inside_obstacle_or_off_the_map(tmp_path, tiny, start, needle):
     tiny.write_text(GRID.replace("start_xy_m = [2.5, 2.5]", f"start_xy_m = {start}"))
     out = tmp_path / "out"
     assert_bad_input(hfnav("run", tiny, "--out", out), "tiny.toml", needle)
-    assert not any(out.iterdir())
+    assert not out.exists()  # the folder the failed run created is removed again
 
 
 def test_goal_off_the_map_and_inside_an_obstacle(tmp_path, tiny):
@@ -148,3 +148,18 @@ def test_exit_codes_success_and_failed_task(tmp_path):
     proc = hfnav("run", tmp_path / "short.toml", "--out", tmp_path / "o2", "--no-learn")
     assert proc.returncode == 1, proc.stderr
     assert (tmp_path / "o2" / "paper_five_goals.json").exists()
+
+
+def test_a_failed_run_leaves_no_empty_output_folders(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT, SCENARIOS
+
+    out = tmp_path / "deep" / "a" / "b"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hfnav.tools.cli", "run", str(SCENARIOS / "apartment_free.toml"), "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "no goal" in proc.stderr
+    assert list(tmp_path.iterdir()) == []
