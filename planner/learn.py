@@ -122,6 +122,40 @@ def angle_errors(cos: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
+def descent_cosines(u: np.ndarray, nbr: np.ndarray, direction: np.ndarray):
+    """The field's central-difference descent ``pi`` (k, 2), ``|pi|`` (k,, never 0) and its cosine
+    with the target ``direction`` (k, 2) at supervised cells whose W, E, S, N neighbours in the
+    padded flat ``u`` are ``nbr`` (4, k)."""
+    pi = np.stack([u[nbr[1]] - u[nbr[0]], u[nbr[3]] - u[nbr[2]]], axis=1)
+    norm = np.hypot(pi[:, 0], pi[:, 1])
+    safe = np.where(norm > 0, norm, np.finfo(float).tiny)
+    return pi, safe, (pi * direction).sum(axis=1) / safe
+
+
+def supervised_loss(u: np.ndarray, objective, *, gradient: bool):
+    """Eq. 3 without the L2 term, the cosines, and ``de/du`` on the padded grid (or None).
+
+    ``objective`` supplies ``sup_nbr``, ``sup_dir``, ``sup_weight``, ``power`` and ``padded_size``.
+    """
+    pi, norm, cos = descent_cosines(u, objective.sup_nbr, objective.sup_dir)
+    one_minus = np.maximum(1.0 - cos, 0.0)
+    p = objective.power
+    loss = float((objective.sup_weight * one_minus**p).sum())
+    if not gradient:
+        return loss, cos, None
+    dl_dcos = -p * objective.sup_weight * one_minus ** (p - 1)
+    # (d - cos pi/|pi|) / |pi|, in this order so that a deep field's tiny |pi| cannot overflow.
+    dcos_dpi = (objective.sup_dir - cos[:, None] * (pi / norm[:, None])) / norm[:, None]
+    g_pi = dl_dcos[:, None] * dcos_dpi
+    dl_du = np.zeros(objective.padded_size)
+    nb = objective.sup_nbr
+    np.add.at(dl_du, nb[1], g_pi[:, 0])
+    np.add.at(dl_du, nb[0], -g_pi[:, 0])
+    np.add.at(dl_du, nb[3], g_pi[:, 1])
+    np.add.at(dl_du, nb[2], -g_pi[:, 1])
+    return loss, cos, dl_du
+
+
 class FieldObjective:
     """Eq. 3 and its exact gradient as a function of the free cells' parameters.
 
@@ -203,34 +237,17 @@ class FieldObjective:
 
     def directions(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """pi (k, 2), |pi| (k,), cos (k,) at the supervised cells."""
-        nb = self.sup_nbr
-        pi = np.stack([u[nb[1]] - u[nb[0]], u[nb[3]] - u[nb[2]]], axis=1)
-        norm = np.hypot(pi[:, 0], pi[:, 1])
-        safe = np.where(norm > 0, norm, np.finfo(float).tiny)
-        cos = (pi * self.sup_dir).sum(axis=1) / safe
-        return pi, safe, cos
+        return descent_cosines(u, self.sup_nbr, self.sup_dir)
 
     def evaluate(self, theta: np.ndarray, *, gradient: bool = True):
         """Loss, gradient (3n,) or None, and the per-cell cosines."""
         theta = np.asarray(theta, dtype=float)
         params = self.params(theta)
         lu, system, u = self.solve(params)
-        pi, norm, cos = self.directions(u)
-        one_minus = np.maximum(1.0 - cos, 0.0)
-        p = self.power
-        loss = float((self.sup_weight * one_minus**p).sum() + 0.5 * self.l2 * theta @ theta)
+        loss, cos, dl_du = supervised_loss(u, self, gradient=gradient)
+        loss = float(loss + 0.5 * self.l2 * theta @ theta)
         if not gradient:
             return loss, None, cos
-        dl_dcos = -p * self.sup_weight * one_minus ** (p - 1)
-        # (d - cos pi/|pi|) / |pi|, in this order so that a deep field's tiny |pi| cannot overflow.
-        dcos_dpi = (self.sup_dir - cos[:, None] * (pi / norm[:, None])) / norm[:, None]
-        g_pi = dl_dcos[:, None] * dcos_dpi
-        dl_du = np.zeros(self.padded_size)
-        nb = self.sup_nbr
-        np.add.at(dl_du, nb[1], g_pi[:, 0])
-        np.add.at(dl_du, nb[0], -g_pi[:, 0])
-        np.add.at(dl_du, nb[3], g_pi[:, 1])
-        np.add.at(dl_du, nb[2], -g_pi[:, 1])
         lam = lu.solve(dl_du[self.cell_padded], trans="T")[self._param_pos]
         dw = weight_derivatives(params).reshape(3, 4, -1)[:, :, self.param_cells]
         u_nbr = u[system.neighbour_index[:, self._param_pos]]

@@ -373,33 +373,16 @@ class RegionObjective:
             u[self.touch_padded] = self.g_touch + self.Z @ x[system.index.flat[self.boundary_cells]]
         return lu, system, u
 
-    def directions(self, u):
-        nb = self.sup_nbr
-        pi = np.stack([u[nb[1]] - u[nb[0]], u[nb[3]] - u[nb[2]]], axis=1)
-        norm = np.hypot(pi[:, 0], pi[:, 1])
-        safe = np.where(norm > 0, norm, np.finfo(float).tiny)
-        cos = (pi * self.sup_dir).sum(axis=1) / safe
-        return pi, safe, cos
-
     def evaluate(self, theta: np.ndarray, *, gradient: bool = True):
         """Loss, gradient (3n,) or None, and the per-cell cosines."""
+        from hfnav.planner.learn import supervised_loss
+
         theta = np.asarray(theta, dtype=float)
         lu, system, u = self.solve(theta)
-        pi, norm, cos = self.directions(u)
-        one_minus = np.maximum(1.0 - cos, 0.0)
-        p = self.power
-        loss = float((self.sup_weight * one_minus**p).sum() + 0.5 * self.l2 * theta @ theta)
+        loss, cos, dl_du = supervised_loss(u, self, gradient=gradient)
+        loss = float(loss + 0.5 * self.l2 * theta @ theta)
         if not gradient:
             return loss, None, cos
-        dl_dcos = -p * self.sup_weight * one_minus ** (p - 1)
-        dcos_dpi = (self.sup_dir - cos[:, None] * (pi / norm[:, None])) / norm[:, None]
-        g_pi = dl_dcos[:, None] * dcos_dpi
-        dl_du = np.zeros(self.padded_size)
-        nb = self.sup_nbr
-        np.add.at(dl_du, nb[1], g_pi[:, 0])
-        np.add.at(dl_du, nb[0], -g_pi[:, 0])
-        np.add.at(dl_du, nb[3], g_pi[:, 1])
-        np.add.at(dl_du, nb[2], -g_pi[:, 1])
         rhs = dl_du[self.cell_padded]
         if self.touch_cells.size:
             # The loss may read u next to the region, where u_G = g_G + Z x_dR.
