@@ -28,13 +28,14 @@ The reduced matrix is a Schur complement of an M-matrix, so it is an M-matrix it
 is non-negative, so its solve, like the full one, adds only non-negative terms and keeps tiny
 values accurate relative to themselves. ``S`` and ``Z`` are formed with ordinary round-off
 (relative to their largest entries); ``g`` comes in log space from the peeled solver. The
-adjoint is the same as the full learner's restricted to ``R``: ``S_R^T lambda = de/dx_R``,
+adjoint is the same as the full learner's restricted to ``R``: ``S_R^T lambda = de/dx_R +
+Z^T de/du_G`` (the second term where the loss reads cells next to the region),
 ``de/dt_{k,i} = lambda_i sum_n dw_n(i)/dt_{k,i} u(neighbour_n(i))``, with ``u`` on ``G`` from
 ``g_G + Z x_R``. So the loss and its gradient equal the full learner's (tested to 1e-9).
 
-Maps deep enough that the field needs peeling (:func:`planner.field.solve_field`) are
-learned on the region's own solve: ``g_G`` is then taken from the peeled field of the map
-with ``R`` blocked, which is exact, and the region's system is scaled to order one.
+Because ``g_G`` is the peeled field of the map with ``R`` blocked
+(:func:`planner.field.solve_field`), in log space, and the region's system is scaled so that
+its largest datum is 1, maps deep enough that the field needs peeling are learned on too.
 """
 
 from __future__ import annotations
