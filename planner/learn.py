@@ -156,7 +156,28 @@ def supervised_loss(u: np.ndarray, objective, *, gradient: bool):
     return loss, cos, dl_du
 
 
-class FieldObjective:
+class PerCellParameters:
+    """``theta`` (3 n,) of the learned cells ``param_cells`` (flat, n), ``t0`` then ``t1`` then
+    ``t2``; every other cell keeps ``base_params`` (3, rows, cols)."""
+
+    param_cells: np.ndarray
+    base_params: np.ndarray
+
+    @property
+    def n_params(self) -> int:
+        return 3 * self.param_cells.size
+
+    def initial_theta(self) -> np.ndarray:
+        return self.base_params.reshape(3, -1)[:, self.param_cells].ravel()
+
+    def params(self, theta: np.ndarray) -> np.ndarray:
+        """``theta`` -> full (3, rows, cols) parameter array."""
+        full = self.base_params.copy()
+        full.reshape(3, -1)[:, self.param_cells] = np.asarray(theta).reshape(3, -1)
+        return full
+
+
+class FieldObjective(PerCellParameters):
     """Eq. 3 and its exact gradient as a function of the free cells' parameters.
 
     The parameter vector ``theta`` has shape ``(3 * n,)``: ``t0`` of the ``n`` learned cells
@@ -204,19 +225,6 @@ class FieldObjective:
         self.goal_padded = np.flatnonzero(np.pad(goal, 1).ravel())
         self.padded_size = (rows + 2) * pc
         self.last = None
-
-    @property
-    def n_params(self) -> int:
-        return 3 * self.param_cells.size
-
-    def initial_theta(self) -> np.ndarray:
-        return self.base_params.reshape(3, -1)[:, self.param_cells].ravel()
-
-    def params(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` -> full (3, rows, cols) parameter array."""
-        full = self.base_params.copy()
-        full.reshape(3, -1)[:, self.param_cells] = np.asarray(theta).reshape(3, -1)
-        return full
 
     def solve(self, params: np.ndarray):
         """Forward solve; returns (lu, system, padded u)."""

@@ -57,6 +57,7 @@ from hfnav.planner.field import (
     weight_derivatives,
     weights,
 )
+from hfnav.planner.learn import LearningError, PerCellParameters, supervised_loss
 from hfnav.planner.ordering import nested_dissection
 
 __all__ = ["RegionObjective", "learning_region", "schur_complement"]
@@ -170,7 +171,7 @@ class _DenseNoPivot:
         return self.lu.solve(np.asarray(b, dtype=float))
 
 
-class RegionObjective:
+class RegionObjective(PerCellParameters):
     """Eq. 3 and its exact gradient, with parameters free only in a region, solved on the region.
 
     The interface is :class:`planner.learn.FieldObjective`'s: ``theta`` has shape ``(3 * n,)``
@@ -203,8 +204,6 @@ class RegionObjective:
         base_params=None,
         chunk_cells=400_000,
     ):
-        from hfnav.planner.learn import LearningError
-
         self.chunk_cells = int(chunk_cells)
         self.base_params = check_problem(occupied, goal, base_params).copy()
         self.occupied, self.goal = occupied, goal
@@ -224,6 +223,7 @@ class RegionObjective:
         self.power, self.l2 = float(power), float(l2)
         self.region = region
         self.cells = np.flatnonzero(region)
+        self.param_cells = self.cells
         outside = unknown & ~region
         touching = outside & ndimage.binary_dilation(region, _FOUR)
         base_w = weights(self.base_params)
@@ -300,19 +300,6 @@ class RegionObjective:
 
     # -- per evaluation ------------------------------------------------------------------------
 
-    @property
-    def n_params(self) -> int:
-        return 3 * self.cells.size
-
-    def initial_theta(self) -> np.ndarray:
-        return self.base_params.reshape(3, -1)[:, self.cells].ravel()
-
-    def params(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` -> full (3, rows, cols) parameter array."""
-        full = self.base_params.copy()
-        full.reshape(3, -1)[:, self.cells] = np.asarray(theta).reshape(3, -1)
-        return full
-
     def _region_weights(self, theta) -> np.ndarray:
         w = weights(self.base_params)
         w.reshape(4, -1)[:, self.cells] = weights(np.asarray(theta).reshape(3, -1, 1))[..., 0]
@@ -357,8 +344,6 @@ class RegionObjective:
 
         ``u`` is the field divided by ``exp(g_log_scale)``; the loss only reads directions.
         """
-        from hfnav.planner.learn import LearningError
-
         A, b, system = self.reduced_system(theta)
         lu = factorize(A)
         with np.errstate(under="ignore"):
@@ -376,8 +361,6 @@ class RegionObjective:
 
     def evaluate(self, theta: np.ndarray, *, gradient: bool = True):
         """Loss, gradient (3n,) or None, and the per-cell cosines."""
-        from hfnav.planner.learn import supervised_loss
-
         theta = np.asarray(theta, dtype=float)
         lu, system, u = self.solve(theta)
         loss, cos, dl_du = supervised_loss(u, self, gradient=gradient)
