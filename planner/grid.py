@@ -52,8 +52,9 @@ def xy_cell_to_ij(xy_cell) -> np.ndarray:
     cells (..., 2) ``(row, col)`` that contain them (half-integers round up)."""
     xy = np.asarray(xy_cell, dtype=float)
     # Far, infinite or NaN points become indices far off any grid instead of an undefined cast.
-    cells = np.nan_to_num(np.floor(xy[..., ::-1] + 0.5), nan=-_FAR_CELL, posinf=_FAR_CELL, neginf=-_FAR_CELL)
-    return np.clip(cells, -_FAR_CELL, _FAR_CELL).astype(np.int64)
+    cells = np.clip(np.floor(xy[..., ::-1] + 0.5), -_FAR_CELL, _FAR_CELL)
+    cells[np.isnan(cells)] = -_FAR_CELL
+    return cells.astype(np.int64)
 
 
 def in_bounds(ij, shape: tuple[int, int]) -> np.ndarray:

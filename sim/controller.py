@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 __all__ = [
@@ -79,7 +80,8 @@ def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -
     one's square is computed exactly (the nearest square is always among them on a grid). With
     ``saturate_m`` the function returns ``min(distance, saturate_m)``, still exactly: the search
     then stops at the centres that could be nearer than ``saturate_m``, several times faster
-    away from obstacles.
+    away from obstacles, and points with no occupied cell near enough are not searched at all
+    (:func:`_skip_far`).
     """
     occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
     cells = np.argwhere(occ) - (1 if border else 0)
@@ -102,6 +104,36 @@ def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -
         d = np.abs(padded[idx] - pts[:, None, :]) - half
         box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0)).min(axis=1)
         return box if saturate_m is None else np.minimum(box, saturate_m)
+
+    if saturate_m is None:
+        return clearance
+    return _skip_far(grid, occ, 1 if border else 0, float(saturate_m), clearance)
+
+
+def _skip_far(grid, occ: np.ndarray, shift: int, cap: float, exact: Callable) -> Callable[[np.ndarray], np.ndarray]:
+    """``exact`` (saturated at ``cap``) asked only for the points whose cell has an occupied cell
+    of ``occ`` (the grid padded by ``shift`` cells) near enough to matter; the rest are at ``cap``.
+
+    A square nearer than ``cap`` to a point in cell c lies within ``ceil(cap / h)`` cells of c
+    (one more is kept for a point on a cell boundary, which rounding may place in either cell),
+    so a dilation of the occupancy by that many cells marks every cell that can be nearer.
+    Cut one cell short, the clearance tests fail.
+    """
+    reach = math.ceil(cap / grid.resolution_m) + 1
+    near = ndimage.maximum_filter(np.pad(occ, reach).view(np.uint8), size=2 * reach + 1, mode="constant") > 0
+    offset = reach + shift  # index of grid cell (0, 0) in `near`
+    rows, cols = near.shape
+
+    def clearance(points_xy_m: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points_xy_m, float).reshape(-1, 2)
+        ij = grid.xy_m_to_ij(pts) + offset
+        on = (ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols)
+        ask = np.zeros(len(pts), bool)
+        ask[on] = near[ij[on, 0], ij[on, 1]]
+        out = np.full(len(pts), cap)
+        if ask.any():
+            out[ask] = exact(pts[ask])
+        return out
 
     return clearance
 
@@ -195,9 +227,11 @@ def rollout_clearance(
     cur_w = np.full(n, current[1])
     x, y, th = np.full(n, float(xy_m[0])), np.full(n, float(xy_m[1])), np.full(n, float(yaw_rad))
     poses = np.empty((3, steps, n))
+    dv, dw = av * dt, aw * dt
     for k in range(steps):
-        cur_v = cur_v + np.clip(cands[:, 0] - cur_v, -av * dt, av * dt)
-        cur_w = cur_w + np.clip(cands[:, 1] - cur_w, -aw * dt, aw * dt)
+        # np.clip's dispatch costs more than the arithmetic on these few candidates.
+        cur_v = cur_v + np.minimum(np.maximum(cands[:, 0] - cur_v, -dv), dv)
+        cur_w = cur_w + np.minimum(np.maximum(cands[:, 1] - cur_w, -dw), dw)
         th_mid = th + 0.5 * cur_w * dt
         x = x + cur_v * dt * np.cos(th_mid)
         y = y + cur_v * dt * np.sin(th_mid)

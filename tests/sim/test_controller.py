@@ -34,6 +34,10 @@ def test_clearance_is_the_exact_distance_to_the_occupied_squares(seed, border):
     grid = _random_grid(rng)
     (x0, y0), (w, h) = grid.origin_xy_m, grid.size_xy_m
     pts = np.column_stack([rng.uniform(x0 - 0.3, x0 + w + 0.3, 500), rng.uniform(y0 - 0.3, y0 + h + 0.3, 500)])
+    # Points far off the grid, and on the cell boundaries, where the lookups' windows end.
+    far = np.array([[x0 - 50.0, y0], [x0 + w + 1e6, y0 + h / 2], [x0 + w / 2, y0 - 1e9]])
+    edges = grid.origin_xy_m + grid.resolution_m * rng.integers(-3, 45, (100, 2)).astype(float)
+    pts = np.vstack([pts, far, edges])
     exact = _brute_force(grid, pts, border=border)
     np.testing.assert_allclose(obstacle_clearance(grid, border=border)(pts), exact, rtol=0, atol=1e-12)
     for cap in (0.02, 0.1, 0.37, 5.0):
