@@ -11,10 +11,11 @@ Modes (``AssistSettings.mode``)
             ``check_horizon_s``, keeps that margin passes unchanged; otherwise the nearest
             command that does (slower, or turned) is executed, or a stop.
 ``blend``   linear policy blending (Dragan & Srinivasa, "A policy-blending formalism for shared
-            control", IJRR 2013), then the footprint check with the tracker's comfort margin::
+            control", IJRR 2013), given as needed (as in Teodorescu & Carlson's "AssistMe",
+            2022), then the footprint check::
 
                 executed = alpha * assist + (1 - alpha) * user
-                alpha    = max_weight * confidence * agreement
+                alpha    = max_weight * confidence * agreement * need
 
             ``assist`` is the field-tracking controller (the autonomous
             :class:`~hfnav.sim.controller.PathTracker`) toward the most probable goal, on the
@@ -25,7 +26,12 @@ Modes (``AssistSettings.mode``)
             (clipped to +-pi; +-pi while the assist would turn on the spot) and ``dpsi_lp``
             its low-pass filter with time constant ``agreement_time_s``. Zero-mean errors (tremor, overshoot) average
             out and keep the assist; a user who steers persistently elsewhere (another door,
-            another goal) takes the command back within about a second.
+            another goal) takes the command back within about a second. ``need`` is
+            ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi`` (1 when
+            ``need_rad`` is 0): a command that already does what the assist would do is
+            executed as given, and the help grows as the command strays. The footprint check
+            keeps the tracker's comfort margin for the assist's share of the command
+            (``alpha / max_weight``) and the safety filter's hard margin for the user's own.
 
 Authority, in every mode: a stop (the user's command within ``still_mps`` and ``still_radps``)
 is executed at once and the assist never moves the chair while the user commands nothing; the
@@ -37,7 +43,12 @@ rule: of the settings that follow a sustained 0.8 rad/s turn elsewhere within 1 
 authority), the one whose blend on the learned profile reached the goal without collision most
 often. ``agreement_time_s`` 0.4 with ``agreement_rad`` 0.8 releases in 0.93 s; 0.8 s with 1.0 rad
 served slow-reacting drivers best (every delay episode) but took 2 s to let go, so it is left to
-a clinician's choice (``--assist-release-s``, ``--assist-tolerance-rad``).
+a clinician's choice (``--assist-release-s``, ``--assist-tolerance-rad``). ``need_rad`` was
+chosen after them, on the same validation drives, with one more condition: the ideal driver's
+command is changed on at most 5% of ticks. Without ``need`` it was changed on 24% (the assist
+drives at its own speed and margin); ``need_rad`` 0.15, 0.3 and 0.5 all brought that to 2.4%,
+with equal success at 0.15 and 0.3 (0.5 lost the delayed driver) and the lowest mean time
+ratio to the ideal driver at 0.15 (1.11; 1.12 at 0.3).
 
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
@@ -99,6 +110,7 @@ class AssistSettings:
     agreement_rad: float = 0.8
     agreement_time_s: float = 0.4
     agreement_horizon_s: float = 1.0
+    need_rad: float = 0.15
     intent_horizon_s: float = 0.5
     intent_per_m: float = 8.0
     intent_lookahead_m: float = 0.8
@@ -123,6 +135,8 @@ class AssistSettings:
                 raise ValueError(f"{name} must be > 0")
         if not self.switch_per_s >= 0:
             raise ValueError("switch_per_s must be >= 0")
+        if not self.need_rad >= 0:
+            raise ValueError("need_rad must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -275,8 +289,12 @@ class Assistant:
                 dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
             self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi - self.dpsi_lp)
             agreement = math.exp(-((self.dpsi_lp / s.agreement_rad) ** 2))
-            weight = s.max_weight * self.belief.confidence * agreement
-            comfort = self.ctl.comfort_margin_m
+            need = 1.0 if s.need_rad == 0 else 1.0 - math.exp(-((dpsi / s.need_rad) ** 2))
+            weight = s.max_weight * self.belief.confidence * agreement * need
+            # The assist's comfort margin, as far as it has the command: the user's own share
+            # gets the safety filter's hard margin.
+            share = weight / s.max_weight if s.max_weight > 0 else 0.0
+            comfort += share * (self.ctl.comfort_margin_m - self.ctl.footprint_margin_m)
         v = weight * assist[0] + (1.0 - weight) * user[0]
         omega = weight * assist[1] + (1.0 - weight) * user[1]
         if self.ctl.footprint_check:

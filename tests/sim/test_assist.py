@@ -107,14 +107,55 @@ def test_the_belief_finds_the_goal_headed_for_and_follows_a_change_of_mind(two_g
     assert flipped and flipped[0] / 30 < 2.5  # seconds to change its mind
 
 
+def _shaky(goal_xy, amplitude_radps=1.5, hz=4.0):
+    """Toward the goal with a tremor on the turn rate: zero-mean errors the assist should take."""
+    steady = _toward(goal_xy)
+
+    def user(t, xy, yaw):
+        v, w = steady(t, xy, yaw)
+        return v, w + amplitude_radps * math.sin(2 * math.pi * hz * t)
+
+    return user
+
+
 def test_a_sustained_turn_elsewhere_is_followed_within_a_second(one_goal):
     assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
-    steps = _drive(assistant, (1.5, 3.0), 0.0, _toward(one_goal.goal_xy_m[0]), 2.0)
-    assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.6  # agreeing, it assists
+    steps = _drive(assistant, (1.5, 3.0), 0.0, _shaky(one_goal.goal_xy_m[0]), 2.0)
+    assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.5  # a shaky command toward it: it assists
     _, xy, yaw = steps[-1]
     turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.8), 1.5)
     after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on
     assert min(after) > 0.85 * 0.8
+
+
+def test_a_driver_who_needs_no_help_gets_none(one_goal):
+    """Assist as needed: a command that does what the assist would do is executed as given."""
+    settings = AssistSettings(mode="blend")
+    assert settings.need_rad > 0
+    assistant = build_assistant(one_goal, settings)
+    last = [None]
+
+    def like_the_assist(t, xy, yaw):  # the assist's own command of the tick before
+        return (0.6, last[0][1]) if last[0] is not None else _toward(one_goal.goal_xy_m[0])(t, xy, yaw)
+
+    xy, yaw, current = np.array([1.5, 3.0]), 0.0, (0.0, 0.0)
+    weights, same = [], []
+    for _ in range(90):
+        user = like_the_assist(0.0, xy, yaw)
+        step = assistant.step(xy, yaw, user, now_m=assistant.footprint_clearance_m(xy, yaw), current=current,
+                              dt_s=1 / 30)  # fmt: skip
+        last[0] = step.assist
+        v, w = current = step.executed
+        xy = xy + v / 30 * np.array([math.cos(yaw), math.sin(yaw)])
+        yaw += w / 30
+        weights.append(step.weight)
+        same.append(abs(v - user[0]) <= 0.05 and abs(w - user[1]) <= 0.1)
+    assert np.mean(weights[30:]) < 0.1 and np.mean(same[30:]) > 0.95
+    # The same drive with the help given regardless of need: the assist takes the command.
+    always = build_assistant(one_goal, AssistSettings(mode="blend", need_rad=0.0))
+    step = always.step(xy, yaw, (0.6, 0.0), now_m=always.footprint_clearance_m(xy, yaw), current=(0.6, 0.0),
+                       dt_s=1 / 30)  # fmt: skip
+    assert step.weight > 0.5
 
 
 def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
@@ -177,6 +218,6 @@ def test_with_no_goal_the_assist_infers_among_the_rooms_and_doorways():
     last = steps[-1][0].belief
     assert last[door] + last[kitchen] + last[far_door] > 0.8
     _, xy, yaw = steps[-1]
-    steps = _drive(assistant, xy, yaw, _toward(goals[kitchen]), 5.0)
+    steps = _drive(assistant, xy, yaw, _shaky(goals[kitchen]), 5.0)
     assert steps[-1][0].belief.argmax() == kitchen and steps[-1][0].belief[kitchen] > 0.6
-    assert max(s.weight for s, _, _ in steps) > 0.3  # and it helps once it is sure
+    assert max(s.weight for s, _, _ in steps) > 0.3  # and it helps a shaky command once it is sure
