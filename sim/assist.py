@@ -29,7 +29,8 @@ Modes (``AssistSettings.mode``)
             another goal) takes the command back within about a second. ``need`` is
             ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi`` (1 when
             ``need_rad`` is 0): a command that already does what the assist would do is
-            executed as given, and the help grows as the command strays. The footprint check
+            executed as given (need compares turn rates; the assist's speed is capped at the
+            user's), and the help grows as the command strays. The footprint check
             keeps the tracker's comfort margin for the assist's share of the command
             (``alpha / max_weight``) and the safety filter's hard margin for the user's own.
 
@@ -288,8 +289,8 @@ class Assistant:
             if assist[0] <= 0:  # it would turn on the spot: as far apart as it gets, on the side it was
                 dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
             self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi - self.dpsi_lp)
-            agreement = math.exp(-((self.dpsi_lp / s.agreement_rad) ** 2))
-            need = 1.0 if s.need_rad == 0 else 1.0 - math.exp(-((dpsi / s.need_rad) ** 2))
+            agreement = _gauss(self.dpsi_lp, s.agreement_rad)
+            need = 1.0 if s.need_rad == 0 else 1.0 - _gauss(dpsi, s.need_rad)
             weight = s.max_weight * self.belief.confidence * agreement * need
             # The assist's comfort margin, as far as it has the command: the user's own share
             # gets the safety filter's hard margin.
@@ -303,6 +304,12 @@ class Assistant:
                 current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
             )  # fmt: skip
         return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal)
+
+
+def _gauss(x: float, scale: float) -> float:
+    """``exp(-(x / scale)^2)``; ``q * q`` goes to inf for a tiny ``scale`` where ``q ** 2`` raises."""
+    q = x / scale
+    return math.exp(-q * q)
 
 
 def candidate_fields(problem, profile=None, *, source: str = "profile") -> tuple[np.ndarray, list]:

@@ -105,19 +105,24 @@ def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -
         box = np.hypot(np.maximum(d[..., 0], 0), np.maximum(d[..., 1], 0)).min(axis=1)
         return box if saturate_m is None else np.minimum(box, saturate_m)
 
-    if saturate_m is None:
+    # The skip pays off at the check's margins, a few cells; a cap of many cells would only
+    # make its dilated copy of the grid large.
+    if saturate_m is None or not float(saturate_m) <= _SKIP_MAX_CELLS * grid.resolution_m:
         return clearance
     return _skip_far(grid, occ, 1 if border else 0, float(saturate_m), clearance)
+
+
+_SKIP_MAX_CELLS = 16
 
 
 def _skip_far(grid, occ: np.ndarray, shift: int, cap: float, exact: Callable) -> Callable[[np.ndarray], np.ndarray]:
     """``exact`` (saturated at ``cap``) asked only for the points whose cell has an occupied cell
     of ``occ`` (the grid padded by ``shift`` cells) near enough to matter; the rest are at ``cap``.
 
-    A square nearer than ``cap`` to a point in cell c lies within ``ceil(cap / h)`` cells of c
-    (one more is kept for a point on a cell boundary, which rounding may place in either cell),
-    so a dilation of the occupancy by that many cells marks every cell that can be nearer.
-    Cut one cell short, the clearance tests fail.
+    A square nearer than ``cap`` to a point in cell c lies within ``ceil(cap / h)`` cells of c,
+    so a dilation of the occupancy by that many cells marks every cell that can be nearer; one
+    cell more guards against floating-point error in placing a point and in the distances. Points
+    that are not finite go to ``exact``, which refuses them as it always did.
     """
     reach = math.ceil(cap / grid.resolution_m) + 1
     near = ndimage.maximum_filter(np.pad(occ, reach).view(np.uint8), size=2 * reach + 1, mode="constant") > 0
@@ -128,8 +133,8 @@ def _skip_far(grid, occ: np.ndarray, shift: int, cap: float, exact: Callable) ->
         pts = np.asarray(points_xy_m, float).reshape(-1, 2)
         ij = grid.xy_m_to_ij(pts) + offset
         on = (ij[:, 0] >= 0) & (ij[:, 0] < rows) & (ij[:, 1] >= 0) & (ij[:, 1] < cols)
-        ask = np.zeros(len(pts), bool)
-        ask[on] = near[ij[on, 0], ij[on, 1]]
+        ask = ~np.isfinite(pts).all(axis=1)
+        ask[on] |= near[ij[on, 0], ij[on, 1]]
         out = np.full(len(pts), cap)
         if ask.any():
             out[ask] = exact(pts[ask])

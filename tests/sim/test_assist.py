@@ -158,6 +158,47 @@ def test_a_driver_who_needs_no_help_gets_none(one_goal):
     assert step.weight > 0.5
 
 
+def test_the_blend_keeps_the_comfort_margin_for_its_own_share_only(tmp_path):
+    """With no weight the blend is the safety filter (the hard margin); with weight, the check
+    keeps the hard margin plus the assist's share of the way to the comfort margin."""
+    from hfnav.sim.controller import checked_command
+
+    (tmp_path / "room.toml").write_text(ROOM.replace("GOALS", "[9.0, 0.7]"))  # along the south wall
+    one_goal = build_problem(load_scenario(tmp_path / "room.toml"))
+    ctl, chair = one_goal.scenario.controller, one_goal.scenario.chair
+    offsets = footprint_offsets_m(chair.length_m, chair.width_m)
+    check = check_clearance(one_goal.grid, ctl, border=False)
+    accel = (chair.max_accel_mps2, chair.max_yaw_accel_radps2)
+    rng = np.random.default_rng(5)
+    differs = 0
+    for _ in range(60):  # poses along the south wall, heading roughly along it
+        xy = np.array([rng.uniform(2.0, 7.0), rng.uniform(0.5, 0.65)])
+        yaw = float(rng.uniform(-0.3, 0.0))
+        user = (float(rng.uniform(0.3, 0.8)), float(rng.uniform(-0.9, -0.3)))  # toward the wall
+        kw = dict(current=(user[0], 0.0), dt_s=1 / 30)
+        safety = build_assistant(one_goal, AssistSettings(mode="safety"))
+        no_weight = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=0.0))
+        now = safety.footprint_clearance_m(xy, yaw)
+        passed = safety.step(xy, yaw, user, now_m=now, **kw).executed
+        assert no_weight.step(xy, yaw, user, now_m=now, **kw).executed == passed
+        full = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=0.5, need_rad=0.0))
+        step = full.step(xy, yaw, user, now_m=now, **kw)
+        w = step.weight
+        blended = (w * step.assist[0] + (1 - w) * user[0], w * step.assist[1] + (1 - w) * user[1])
+        margin = ctl.footprint_margin_m + w / 0.5 * (ctl.comfort_margin_m - ctl.footprint_margin_m)
+        expected = checked_command(
+            ctl, xy, yaw, *blended, now_m=now, clearance_fn=check, offsets_m=offsets, current=kw["current"],
+            accel_limits=accel, comfort_margin_m=margin, reverse=False,
+        )  # fmt: skip
+        assert step.executed == expected
+        hard = checked_command(
+            ctl, xy, yaw, *blended, now_m=now, clearance_fn=check, offsets_m=offsets, current=kw["current"],
+            accel_limits=accel, comfort_margin_m=ctl.footprint_margin_m, reverse=False,
+        )  # fmt: skip
+        differs += hard != expected
+    assert differs >= 5  # the poses are near enough the wall for the margin to matter
+
+
 def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
     assistant = build_assistant(one_goal, AssistSettings(mode="safety"))
     xy, yaw = np.array([4.0, 3.0]), 0.0
@@ -221,3 +262,13 @@ def test_with_no_goal_the_assist_infers_among_the_rooms_and_doorways():
     steps = _drive(assistant, xy, yaw, _shaky(goals[kitchen]), 5.0)
     assert steps[-1][0].belief.argmax() == kitchen and steps[-1][0].belief[kitchen] > 0.6
     assert max(s.weight for s, _, _ in steps) > 0.3  # and it helps a shaky command once it is sure
+
+
+def test_tiny_tolerances_do_not_overflow(one_goal):
+    """A tolerance of 1e-300 rad (a clinician's extreme setting) releases the help; no overflow."""
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend", agreement_rad=1e-300, need_rad=1e-300))
+    xy, yaw = np.array([3.0, 3.0]), 0.0
+    for _ in range(5):
+        step = assistant.step(xy, yaw, (0.5, 0.3), now_m=assistant.footprint_clearance_m(xy, yaw), current=(0.5, 0.3),
+                              dt_s=1 / 30)  # fmt: skip
+    assert step.weight == 0.0 and all(math.isfinite(c) for c in step.executed)

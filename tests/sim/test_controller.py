@@ -38,11 +38,17 @@ def test_clearance_is_the_exact_distance_to_the_occupied_squares(seed, border):
     far = np.array([[x0 - 50.0, y0], [x0 + w + 1e6, y0 + h / 2], [x0 + w / 2, y0 - 1e9]])
     edges = grid.origin_xy_m + grid.resolution_m * rng.integers(-3, 45, (100, 2)).astype(float)
     pts = np.vstack([pts, far, edges])
+    res = grid.resolution_m
+    for cap in (res, 2 * res):  # and a cap away from the boundaries by exactly the cap
+        pts = np.vstack([pts, edges + [cap, 0.0], edges - [0.0, cap], edges + [1e-12, -1e-12]])
     exact = _brute_force(grid, pts, border=border)
     np.testing.assert_allclose(obstacle_clearance(grid, border=border)(pts), exact, rtol=0, atol=1e-12)
-    for cap in (0.02, 0.1, 0.37, 5.0):
+    for cap in (0.02, 0.1, 0.37, 5.0, res, 2 * res, 3 * res, np.inf):
         saturated = obstacle_clearance(grid, border=border, saturate_m=cap)(pts)
-        np.testing.assert_allclose(saturated, np.minimum(exact, cap), rtol=0, atol=1e-12)
+        # The same formula as the brute force, over the squares that can be nearer: equal bits.
+        np.testing.assert_array_equal(saturated, np.minimum(exact, cap))
+    with pytest.raises(ValueError):  # a point that is not finite is refused, not passed as clear
+        obstacle_clearance(grid, border=border, saturate_m=0.1)(np.array([[np.nan, y0], [x0, y0]]))
 
 
 def test_clearance_of_an_empty_grid():
