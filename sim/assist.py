@@ -26,7 +26,14 @@ Modes (``AssistSettings.mode``)
             (clipped to +-pi; +-pi while the assist would turn on the spot) and ``dpsi_lp``
             its low-pass filter with time constant ``agreement_time_s``. Zero-mean errors (tremor, overshoot) average
             out and keep the assist; a user who steers persistently elsewhere (another door,
-            another goal) takes the command back within about a second. ``need`` is
+            another goal) takes the command back within about a second.
+
+            Reaction time: a user who reacts late answers the chair as it was, so their command
+            is compared with the assist's command one reaction time ``tau`` ago
+            (:class:`ReactionLag`, estimated online, 0 to ``lag_max_s``). With a lag believed,
+            that comparison explains their late corrections, and the tolerance tightens to
+            ``lag_agreement_rad``, since what the lag does not explain is the user's own wish.
+            A user who reacts at once keeps ``tau = 0`` and the comparison of the line above. ``need`` is
             ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi`` (1 when
             ``need_rad`` is 0): a command that already does what the assist would do is
             executed as given (need compares turn rates; the assist's speed is capped at the
@@ -49,7 +56,13 @@ chosen after them, on the same validation drives, with one more condition: the i
 command is changed on at most 5% of ticks. Without ``need`` it was changed on 24% (the assist
 drives at its own speed and margin); ``need_rad`` 0.15, 0.3 and 0.5 all brought that to 2.4%,
 with equal success at 0.15 and 0.3 (0.5 lost the delayed driver) and the lowest mean time
-ratio to the ideal driver at 0.15 (1.11; 1.12 at 0.3).
+ratio to the ideal driver at 0.15 (1.11; 1.12 at 0.3). The reaction-time model came last, by
+the first rule on the same validation drives, with the authority test run also for a user who
+answers the assist's own command 1 s late: ``lag_agreement_rad`` 0.6 and 0.7 (and 0.8 with no
+tightening) let that user go after 1.7-1.8 s, 0.5 and 0.4 after 0.8 and 0.6 s; 0.5 reached the
+goal in 5 of the 9 delayed drives (0.4: 4; no lag model: 3) with every other driver unchanged.
+``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
+``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
 
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
@@ -118,6 +131,12 @@ class AssistSettings:
     switch_per_s: float = 0.3
     still_mps: float = 0.02
     still_radps: float = 0.05
+    # The reaction-time model (ReactionLag); lag_max_s = 0 turns it off.
+    lag_max_s: float = 1.2
+    lag_time_s: float = 5.0
+    lag_gain: float = 0.5
+    lag_cap_radps: float = 0.5
+    lag_agreement_rad: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mode not in ASSIST_MODES:
@@ -138,6 +157,14 @@ class AssistSettings:
             raise ValueError("switch_per_s must be >= 0")
         if not self.need_rad >= 0:
             raise ValueError("need_rad must be >= 0")
+        if not 0.0 <= self.lag_max_s <= 5.0:
+            raise ValueError("lag_max_s must be in [0, 5]")
+        if not self.lag_time_s > 0:
+            raise ValueError("lag_time_s must be > 0")
+        if not 0.0 <= self.lag_gain <= 1.0:
+            raise ValueError("lag_gain must be in [0, 1]")
+        if not (self.lag_cap_radps > 0 and self.lag_agreement_rad > 0):
+            raise ValueError("lag_cap_radps and lag_agreement_rad must be > 0")
 
 
 @dataclass(frozen=True)
@@ -151,6 +178,7 @@ class AssistStep:
     weight: float
     belief: np.ndarray
     goal_index: int
+    lag_s: float = 0.0
 
 
 class GoalBelief:
@@ -227,6 +255,7 @@ class Assistant:
         self.dpsi_lp = 0.0
         self.tracker: PathTracker | None = None
         self.tracked = -1
+        self.lag = ReactionLag(settings)
 
     def footprint_clearance_m(self, xy_m, yaw_rad: float) -> float:
         """The chair footprint's distance to the nearest obstacle at a pose, metres."""
@@ -284,12 +313,14 @@ class Assistant:
         assist, weight, comfort = user, 0.0, self.ctl.footprint_margin_m
         if s.mode == "blend" and user[0] > s.still_mps:
             assist = self._assist_command(xy_m, yaw_rad, now_m, user, current)
-            # Clipped, not wrapped: turning a full circle apart is as far apart as it gets.
-            dpsi = min(max((assist[1] - user[1]) * s.agreement_horizon_s, -math.pi), math.pi)
-            if assist[0] <= 0:  # it would turn on the spot: as far apart as it gets, on the side it was
-                dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
-            self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi - self.dpsi_lp)
-            agreement = _gauss(self.dpsi_lp, s.agreement_rad)
+            # Agreement compares the user with the assist as it was one reaction time ago (what
+            # the user is answering now); need, with the assist now.
+            then = self.lag.update(user, assist, dt_s)
+            dpsi_then = self._dpsi(then, user)
+            dpsi = self._dpsi(assist, user)
+            self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi_then - self.dpsi_lp)
+            # A believed lag is a model of the user: a command it does not explain is their own.
+            agreement = _gauss(self.dpsi_lp, s.lag_agreement_rad if self.lag.ticks else s.agreement_rad)
             need = 1.0 if s.need_rad == 0 else 1.0 - _gauss(dpsi, s.need_rad)
             weight = s.max_weight * self.belief.confidence * agreement * need
             # The assist's comfort margin, as far as it has the command: the user's own share
@@ -303,7 +334,70 @@ class Assistant:
                 self.ctl, xy_m, yaw_rad, v, omega, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
                 current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
             )  # fmt: skip
-        return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal)
+        return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal, self.lag.lag_s)
+
+    def _dpsi(self, assist: tuple[float, float], user: tuple[float, float]) -> float:
+        """The heading difference the two commands reach in ``agreement_horizon_s``, radians."""
+        s = self.settings
+        # Clipped, not wrapped: turning a full circle apart is as far apart as it gets.
+        dpsi = min(max((assist[1] - user[1]) * s.agreement_horizon_s, -math.pi), math.pi)
+        if assist[0] <= 0:  # it would turn on the spot: as far apart as it gets, on the side it was
+            dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
+        return dpsi
+
+
+class ReactionLag:
+    """An estimate of the user's reaction time: the lag ``tau`` (0 to ``lag_max_s``, in ticks of
+    assisted driving) at which the assist's past turn rate best explains the user's present one.
+
+    Each assisted tick, for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
+    with ``c = lag_cap_radps`` enters an exponential mean with time constant ``lag_time_s``. The
+    cap keeps a user who turns elsewhere, far from every lag alike, from pointing at any lag. The
+    lag of least mean is believed only if that mean is below ``lag_gain`` times the zero lag's:
+    a lag must explain a clear share of what the present comparison leaves unexplained, so a user
+    who reacts at once, or drives straight (where every lag fits alike), keeps a lag of 0.
+    """
+
+    def __init__(self, settings: AssistSettings):
+        self.settings = settings
+        self.history: list[tuple[float, float]] = []  # the assist's commands, newest last
+        self.cost = np.zeros(0)
+        self.mass = np.zeros(0)
+        self.samples = 0
+        self.ticks = 0
+        self.dt_s = 0.0
+
+    @property
+    def lag_s(self) -> float:
+        """The believed lag, seconds."""
+        return self.ticks * self.dt_s
+
+    def update(self, user: tuple[float, float], assist: tuple[float, float], dt_s: float) -> tuple[float, float]:
+        """Record this tick's assist command; return the assist's command one believed lag ago."""
+        s = self.settings
+        n = int(round(s.lag_max_s / dt_s)) + 1 if dt_s > 0 else 1
+        if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
+            self.history, self.cost, self.mass, self.samples, self.ticks = [], np.zeros(n), np.zeros(n), 0, 0
+            self.dt_s = dt_s
+        self.history.append((float(assist[0]), float(assist[1])))
+        del self.history[:-n]
+        if n == 1:
+            return self.history[-1]
+        past = np.array([w for _, w in reversed(self.history)])  # lag 0, 1, ... ticks
+        rate = min(1.0, dt_s / s.lag_time_s)
+        # Exponential sums of the differences and of their weights: their ratio is a mean that
+        # does not favour the lags seen for the fewest ticks.
+        self.cost *= 1.0 - rate
+        self.mass *= 1.0 - rate
+        self.cost[: len(past)] += rate * np.minimum((user[1] - past) ** 2, s.lag_cap_radps**2)
+        self.mass[: len(past)] += rate
+        self.samples += 1
+        # A lag is judged once its weight is half the zero lag's (seen for about half as long).
+        judged = self.mass >= 0.5 * (1.0 - (1.0 - rate) ** self.samples)
+        mean = np.where(judged, self.cost / np.maximum(self.mass, 1e-300), np.inf)
+        best = int(np.argmin(mean))
+        self.ticks = best if mean[best] < s.lag_gain * mean[0] else 0
+        return self.history[-1 - self.ticks]
 
 
 def _gauss(x: float, scale: float) -> float:

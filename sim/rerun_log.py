@@ -18,7 +18,8 @@ recording appears only together with the rest of a command's outputs.) Entity pa
 ``world/learning/<name>/angle_error_rad``            per-cell final angle errors (2D points)
 ``control/<label>/<signal>``                         time series on ``sim_time``
 ``control/<label>/assist/<signal>``                  shared control: user, assist and executed
-                                                     commands, and the arbitration weight
+                                                     commands, the arbitration weight and the
+                                                     estimated reaction lag (``reaction_lag_s``)
 ``control/<label>/belief/goal_<k>``                  the intent filter's belief in goal k
 ``events/<label>/collision``                         collision events
 ``learning/<name>/{error,mean_angle_rad,max_angle_rad}``  learning curve on ``iteration``
@@ -330,9 +331,13 @@ class RunLog:
                 ]
                 + [
                     rrb.TimeSeriesView(
-                        name=f"weight and goal belief: {lab}",
+                        name=f"weight, reaction lag and goal belief: {lab}",
                         origin=f"control/{lab}",
-                        contents=[f"control/{lab}/assist/assist_weight", f"control/{lab}/belief/**"],
+                        contents=[
+                            f"control/{lab}/assist/assist_weight",
+                            f"control/{lab}/assist/reaction_lag_s",
+                            f"control/{lab}/belief/**",
+                        ],
                     )  # fmt: skip
                     for lab in labels[:1]
                 ]

@@ -345,6 +345,7 @@ def teleop(
             if step is not None:
                 signals |= {f"assist/{k}": v for k, v in extra.items()}
                 signals |= {f"belief/goal_{k + 1}": float(b) for k, b in enumerate(step.belief)}
+                signals["assist/reaction_lag_s"] = step.lag_s
             log.log_pose("teleop", t_s, st.xy_m, st.yaw_rad, signals)
         if status is not None:
             status(t_s, st, latch, collisions)

@@ -24,7 +24,7 @@ from hfnav.sim.assist import ASSIST_MODES, AssistSettings
 from hfnav.sim.demo_csv import ASSIST_COLUMNS, COLUMNS, DemoWriter
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.tools.common import InputError, positive_float, seed, tcp_answers
+from hfnav.tools.common import InputError, lag_seconds, positive_float, seed, tcp_answers
 from hfnav.tools.output import OutputSet
 
 LIVE_DEFAULT = "rerun+http://127.0.0.1:9876/proxy"
@@ -54,7 +54,7 @@ def add_parser(sub, **kw) -> None:
 
 
 def add_assist_options(p) -> None:
-    """The blend's two settings a clinician may adjust for one driver."""
+    """The blend's settings a clinician may adjust for one driver."""
     d = AssistSettings()
     p.add_argument(
         "--assist-release-s", type=positive_float, default=d.agreement_time_s, metavar="S",
@@ -65,11 +65,18 @@ def add_assist_options(p) -> None:
         "--assist-tolerance-rad", type=positive_float, default=d.agreement_rad, metavar="RAD",
         help="blend: disagreement about the heading a second ahead that the help tolerates",
     )  # fmt: skip
+    p.add_argument(
+        "--assist-max-lag-s", type=lag_seconds, default=d.lag_max_s, metavar="S",
+        help="blend: the longest reaction time the help estimates and allows for (0: none; at most 5)",
+    )  # fmt: skip
 
 
 def assist_settings(args, mode: str) -> AssistSettings:
     """The :class:`AssistSettings` of the command line, in ``mode``."""
-    return AssistSettings(mode=mode, agreement_time_s=args.assist_release_s, agreement_rad=args.assist_tolerance_rad)
+    return AssistSettings(
+        mode=mode, agreement_time_s=args.assist_release_s, agreement_rad=args.assist_tolerance_rad,
+        lag_max_s=args.assist_max_lag_s,
+    )  # fmt: skip
 
 
 def live_address(url: str | None) -> str | None:

@@ -272,3 +272,71 @@ def test_tiny_tolerances_do_not_overflow(one_goal):
         step = assistant.step(xy, yaw, (0.5, 0.3), now_m=assistant.footprint_clearance_m(xy, yaw), current=(0.5, 0.3),
                               dt_s=1 / 30)  # fmt: skip
     assert step.weight == 0.0 and all(math.isfinite(c) for c in step.executed)
+
+
+def _smooth_turn_rates(rng, seconds, dt=1 / 30):
+    """A seeded smooth turn-rate signal (n,): six sinusoids of 0.1-0.8 Hz, about 0.6 rad/s RMS."""
+    t = np.arange(int(round(seconds / dt))) * dt
+    f, phase, amp = rng.uniform(0.1, 0.8, 6), rng.uniform(0, 2 * np.pi, 6), rng.uniform(0.2, 0.5, 6)
+    return (amp[:, None] * np.sin(2 * np.pi * f[:, None] * t + phase[:, None])).sum(axis=0)
+
+
+def test_the_reaction_lag_is_the_delay_of_a_late_user_and_zero_for_others():
+    from hfnav.sim.assist import ReactionLag
+
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        delay = int(rng.integers(0, 34))  # ticks, up to 1.1 s
+        assist = _smooth_turn_rates(rng, 14.0)
+        user = np.concatenate([np.zeros(delay), assist[: len(assist) - delay]]) + rng.normal(0, 0.05, len(assist))
+        lag = ReactionLag(AssistSettings())
+        for a, u in zip(assist, user, strict=True):
+            then = lag.update((0.6, u), (0.6, a), 1 / 30)
+        assert abs(lag.ticks - delay) <= 1, (lag.ticks, delay)
+        assert then == (0.6, float(assist[-1 - lag.ticks]))
+        # A user who drives their own way (unrelated to the assist) has no lag.
+        other = _smooth_turn_rates(rng, 14.0)
+        lag = ReactionLag(AssistSettings())
+        for a, u in zip(assist, other, strict=True):
+            lag.update((0.6, u), (0.6, a), 1 / 30)
+        assert lag.ticks == 0
+    # Turned off, it returns the assist's present command.
+    lag = ReactionLag(AssistSettings(lag_max_s=0.0))
+    for a, u in zip(assist, user, strict=True):
+        assert lag.update((0.6, u), (0.6, a), 1 / 30) == (0.6, float(a))
+    assert lag.lag_s == 0.0
+
+
+def _late_copy(assistant, lag_s=1.0, dt=1 / 30):
+    """A user who answers the assist's own turn rate ``lag_s`` late, at 0.6 m/s."""
+    seen = []
+    step = assistant.step
+
+    def recording_step(*args, **kwargs):
+        out = step(*args, **kwargs)
+        seen.append(out.assist[1])
+        return out
+
+    assistant.step = recording_step
+
+    def user(t, xy, yaw):
+        k = len(seen) - int(round(lag_s / dt))
+        return 0.6, seen[k] if k >= 0 else 0.0
+
+    return user
+
+
+def test_a_late_user_is_helped_and_still_released_within_a_second(one_goal):
+    """A user 1 s late is recognised (their late answers are not taken for disagreement) and still
+    takes the command back within a second when they turn elsewhere."""
+    for tightened, released in ((True, True), (False, False)):
+        settings = AssistSettings(mode="blend") if tightened else AssistSettings(mode="blend", lag_agreement_rad=0.8)
+        assistant = build_assistant(one_goal, settings)
+        steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
+        assert abs(assistant.lag.lag_s - 1.0) <= 0.1
+        assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.5
+        _, xy, yaw = steps[-1]
+        turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.8), 1.5)
+        after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on
+        # Without the tighter tolerance a believed lag would hold the command for longer.
+        assert (min(after) > 0.85 * 0.8) == released

@@ -115,12 +115,14 @@ def test_learn_and_teleop_recordings(tmp_path):
     )  # fmt: skip
     verify(tmp_path / "a.rrd")
     rows, listing = contents(tmp_path / "a.rrd")
-    for signal in ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "assist_weight"):
+    signals = ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "assist_weight", "reaction_lag_s")
+    for signal in signals:
         assert rows[f"/control/teleop/assist/{signal}"] == ticks, signal
     assert rows["/control/teleop/belief/goal_1"] == ticks
     proc = subprocess.run([str(RERUN), "rrd", "print", "-vvv", str(tmp_path / "a.rrd")], capture_output=True, text=True,
                           env=ENV)  # fmt: skip
-    assert "assist: teleop" in proc.stdout and "weight and goal belief" in proc.stdout  # the blueprint's tabs
+    tabs = ("assist: teleop", "weight, reaction lag and goal belief")  # the blueprint's
+    assert all(tab in proc.stdout for tab in tabs)
 
 
 def test_a_sixty_second_episode_logs_well_under_ten_megabytes(tmp_path):
