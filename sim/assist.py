@@ -32,7 +32,8 @@ Modes (``AssistSettings.mode``)
             is compared with the assist's command one reaction time ``tau`` ago
             (:class:`ReactionLag`, estimated online, 0 to ``lag_max_s``). With a lag believed,
             that comparison explains their late corrections, and the tolerance tightens to
-            ``lag_agreement_rad``, since what the lag does not explain is the user's own wish.
+            ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
+            user's own wish.
             A user who reacts at once keeps ``tau = 0`` and the comparison of the line above. ``need`` is
             ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi`` (1 when
             ``need_rad`` is 0): a command that already does what the assist would do is
@@ -58,9 +59,13 @@ drives at its own speed and margin); ``need_rad`` 0.15, 0.3 and 0.5 all brought 
 with equal success at 0.15 and 0.3 (0.5 lost the delayed driver) and the lowest mean time
 ratio to the ideal driver at 0.15 (1.11; 1.12 at 0.3). The reaction-time model came last, by
 the first rule on the same validation drives, with the authority test run also for a user who
-answers the assist's own command 1 s late: ``lag_agreement_rad`` 0.6 and 0.7 (and 0.8 with no
-tightening) let that user go after 1.7-1.8 s, 0.5 and 0.4 after 0.8 and 0.6 s; 0.5 reached the
-goal in 5 of the 9 delayed drives (0.4: 4; no lag model: 3) with every other driver unchanged.
+answers the assist's own command 1 s late: a tightened tolerance of 0.6 and 0.7 rad (and 0.8,
+no tightening) let that user go after 1.7-1.8 s, 0.5 and 0.4 rad after 0.8 and 0.6 s; 0.5 rad
+(``lag_agreement_share`` 0.625 of ``agreement_rad``) reached the goal in 5 of the 9 delayed
+drives (0.4: 4; no lag model: 3) with every other driver unchanged. (That sweep ran before the
+history was made to start again after a turn on the spot; re-run after, the chosen setting
+reached the goal in 6 of the 9, the switch driver's median time ratio 1.21 against 1.24 with no
+lag model, and the ideal driver's command was still changed on 1.5% of ticks.)
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
 ``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
 
@@ -136,7 +141,7 @@ class AssistSettings:
     lag_time_s: float = 5.0
     lag_gain: float = 0.5
     lag_cap_radps: float = 0.5
-    lag_agreement_rad: float = 0.5
+    lag_agreement_share: float = 0.625
 
     def __post_init__(self) -> None:
         if self.mode not in ASSIST_MODES:
@@ -159,12 +164,14 @@ class AssistSettings:
             raise ValueError("need_rad must be >= 0")
         if not 0.0 <= self.lag_max_s <= 5.0:
             raise ValueError("lag_max_s must be in [0, 5]")
-        if not self.lag_time_s > 0:
-            raise ValueError("lag_time_s must be > 0")
+        if not 0 < self.lag_time_s <= 600:
+            raise ValueError("lag_time_s must be in (0, 600]")
         if not 0.0 <= self.lag_gain <= 1.0:
             raise ValueError("lag_gain must be in [0, 1]")
-        if not (self.lag_cap_radps > 0 and self.lag_agreement_rad > 0):
-            raise ValueError("lag_cap_radps and lag_agreement_rad must be > 0")
+        if not self.lag_cap_radps > 0:
+            raise ValueError("lag_cap_radps must be > 0")
+        if not 0 < self.lag_agreement_share <= 1:
+            raise ValueError("lag_agreement_share must be in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -308,8 +315,12 @@ class Assistant:
         goal = int(np.argmax(belief))
         if s.mode == "off":
             return AssistStep(user, user, user, 0.0, belief.copy(), goal)
+        if not (s.mode == "blend" and user[0] > s.still_mps):
+            # No assist command this tick (a stop, a turn on the spot, reversing): the history
+            # the lag compares with would go stale across it, so it starts again after.
+            self.lag.interrupt()
         if abs(user[0]) <= s.still_mps and abs(user[1]) <= s.still_radps:
-            return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), goal)
+            return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), goal, self.lag.lag_s)
         assist, weight, comfort = user, 0.0, self.ctl.footprint_margin_m
         if s.mode == "blend" and user[0] > s.still_mps:
             assist = self._assist_command(xy_m, yaw_rad, now_m, user, current)
@@ -320,7 +331,8 @@ class Assistant:
             dpsi = self._dpsi(assist, user)
             self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi_then - self.dpsi_lp)
             # A believed lag is a model of the user: a command it does not explain is their own.
-            agreement = _gauss(self.dpsi_lp, s.lag_agreement_rad if self.lag.ticks else s.agreement_rad)
+            tolerance = s.agreement_rad * (s.lag_agreement_share if self.lag.ticks else 1.0)
+            agreement = _gauss(self.dpsi_lp, tolerance)
             need = 1.0 if s.need_rad == 0 else 1.0 - _gauss(dpsi, s.need_rad)
             weight = s.max_weight * self.belief.confidence * agreement * need
             # The assist's comfort margin, as far as it has the command: the user's own share
@@ -350,7 +362,8 @@ class ReactionLag:
     """An estimate of the user's reaction time: the lag ``tau`` (0 to ``lag_max_s``, in ticks of
     assisted driving) at which the assist's past turn rate best explains the user's present one.
 
-    Each assisted tick, for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
+    Each assisted tick (the history starts again after any tick without an assist command: a
+    stop, a turn on the spot, reversing), for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
     with ``c = lag_cap_radps`` enters an exponential mean with time constant ``lag_time_s``. The
     cap keeps a user who turns elsewhere, far from every lag alike, from pointing at any lag. The
     lag of least mean is believed only if that mean is below ``lag_gain`` times the zero lag's:
@@ -372,8 +385,14 @@ class ReactionLag:
         """The believed lag, seconds."""
         return self.ticks * self.dt_s
 
+    def interrupt(self) -> None:
+        """A tick without an assist command: the next comparisons start from the next command
+        (the estimate so far is kept)."""
+        self.history.clear()
+
     def update(self, user: tuple[float, float], assist: tuple[float, float], dt_s: float) -> tuple[float, float]:
-        """Record this tick's assist command; return the assist's command one believed lag ago."""
+        """Record this tick's assist command; return the assist's command one believed lag ago
+        (or the oldest recorded since the last interruption, if that is more recent)."""
         s = self.settings
         n = int(round(s.lag_max_s / dt_s)) + 1 if dt_s > 0 else 1
         if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
@@ -381,8 +400,8 @@ class ReactionLag:
             self.dt_s = dt_s
         self.history.append((float(assist[0]), float(assist[1])))
         del self.history[:-n]
-        if n == 1:
-            return self.history[-1]
+        if n == 1 or not (math.isfinite(user[1]) and math.isfinite(assist[1])):
+            return self.history[-1 - min(self.ticks, len(self.history) - 1)]
         past = np.array([w for _, w in reversed(self.history)])  # lag 0, 1, ... ticks
         rate = min(1.0, dt_s / s.lag_time_s)
         # Exponential sums of the differences and of their weights: their ratio is a mean that
@@ -397,7 +416,7 @@ class ReactionLag:
         mean = np.where(judged, self.cost / np.maximum(self.mass, 1e-300), np.inf)
         best = int(np.argmin(mean))
         self.ticks = best if mean[best] < s.lag_gain * mean[0] else 0
-        return self.history[-1 - self.ticks]
+        return self.history[-1 - min(self.ticks, len(self.history) - 1)]
 
 
 def _gauss(x: float, scale: float) -> float:

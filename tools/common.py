@@ -132,7 +132,8 @@ def number_type(kind: type, ok, problem: str, name: str):
 finite_float = number_type(float, lambda v: True, "", "finite_float")
 positive_float = number_type(float, lambda v: v > 0, "must be > 0", "positive_float")
 non_negative_float = number_type(float, lambda v: v >= 0, "must be >= 0", "non_negative_float")
-lag_seconds = number_type(float, lambda v: 0 <= v <= 5, "must be between 0 and 5", "lag_seconds")
+# The reaction-time model's longest lag: the user's release within about a second is tested to 1.2 s.
+lag_seconds = number_type(float, lambda v: 0 <= v <= 1.2, "must be between 0 and 1.2", "lag_seconds")
 positive_int = number_type(int, lambda v: v >= 1, "must be >= 1", "positive_int")
 # A seed for numpy.random.default_rng.
 seed = number_type(int, lambda v: 0 <= v < 2**63, "must be between 0 and 2**63 - 1", "seed")

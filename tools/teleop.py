@@ -67,7 +67,8 @@ def add_assist_options(p) -> None:
     )  # fmt: skip
     p.add_argument(
         "--assist-max-lag-s", type=lag_seconds, default=d.lag_max_s, metavar="S",
-        help="blend: the longest reaction time the help estimates and allows for (0: none; at most 5)",
+        help="blend: the longest reaction time the help estimates and allows for (0: none; at most 1.2, the "
+        "longest for which taking the command back within about a second is tested)",
     )  # fmt: skip
 
 

@@ -329,14 +329,45 @@ def _late_copy(assistant, lag_s=1.0, dt=1 / 30):
 def test_a_late_user_is_helped_and_still_released_within_a_second(one_goal):
     """A user 1 s late is recognised (their late answers are not taken for disagreement) and still
     takes the command back within a second when they turn elsewhere."""
-    for tightened, released in ((True, True), (False, False)):
-        settings = AssistSettings(mode="blend") if tightened else AssistSettings(mode="blend", lag_agreement_rad=0.8)
-        assistant = build_assistant(one_goal, settings)
-        steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
-        assert abs(assistant.lag.lag_s - 1.0) <= 0.1
-        assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.5
-        _, xy, yaw = steps[-1]
-        turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.8), 1.5)
-        after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on
-        # Without the tighter tolerance a believed lag would hold the command for longer.
-        assert (min(after) > 0.85 * 0.8) == released
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
+    assert abs(assistant.lag.lag_s - 1.0) <= 0.1
+    assert np.mean([s.weight for s, _, _ in steps[-15:]]) > 0.5
+    _, xy, yaw = steps[-1]
+    turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.8), 1.5)
+    after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on
+    assert min(after) > 0.85 * 0.8
+
+
+@pytest.mark.parametrize("manoeuvre", [(0.0, 1.0), (0.0, -1.0), (-0.3, 0.8)])
+def test_a_late_user_who_turns_on_the_spot_or_reverses_then_drives_on_keeps_authority(one_goal, manoeuvre):
+    """The lag compares with the assist's commands since the last tick it had none: after a turn
+    on the spot or a reverse, the command from before it does not pass for agreement."""
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
+    assert assistant.lag.lag_s > 0.5
+    _, xy, yaw = steps[-1]
+    steps = _drive(assistant, xy, yaw, lambda t, xy, yaw: manoeuvre, 2.0)
+    _, xy, yaw = steps[-1]
+    on = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, 0.0), 3.0)
+    assert np.mean([s.weight for s, _, _ in on[:30]]) < 0.3
+    turned = abs(math.remainder(on[-1][2] - yaw, 2 * math.pi))
+    assert turned < math.radians(30)
+
+
+def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
+    """With a lag believed the tolerance is a share of ``agreement_rad``: a clinician's smaller
+    tolerance stays smaller."""
+    from hfnav.sim.assist import ReactionLag
+
+    assert AssistSettings().agreement_rad * AssistSettings().lag_agreement_share == pytest.approx(0.5)
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend", agreement_rad=1e-3))
+    steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
+    assert max(s.weight for s, _, _ in steps) < 0.05
+    lag = ReactionLag(AssistSettings(lag_time_s=600.0))
+    for k in range(40):  # the first ticks of a very slow estimate never index past the history
+        lag.update((0.6, float(np.sin(k / 5))), (0.6, float(np.cos(k / 5))), 1 / 30)
+    lag.interrupt()
+    assert lag.update((0.6, 0.1), (0.6, 0.2), 1 / 30) == (0.6, 0.2)
+    lag.update((0.6, float("nan")), (0.6, 0.3), 1 / 30)
+    assert np.isfinite(lag.cost).all()

@@ -459,10 +459,10 @@ CASES = [
     (
         "assist lag negative",
         teleop_tiny("--input", "script:x", "--assist", "blend", "--assist-max-lag-s", "-1"),
-        ["--assist-max-lag-s", "between 0 and 5"],
+        ["--assist-max-lag-s", "between 0 and 1.2"],
     ),
     ("assist lag nan", lambda t: assist_eval(t, "--assist-max-lag-s", "nan"), ["--assist-max-lag-s", "finite"]),
-    ("assist lag a minute", lambda t: assist_eval(t, "--assist-max-lag-s", "60"), ["--assist-max-lag-s", "5"]),
+    ("assist lag 2 s", lambda t: assist_eval(t, "--assist-max-lag-s", "2"), ["--assist-max-lag-s", "1.2"]),
     ("assist-eval severity 2", lambda t: assist_eval(t, "--severity", "2"), ["--severity", "between 0 and 1"]),
     ("assist-eval severity nan", lambda t: assist_eval(t, "--severity", "nan"), ["--severity", "finite"]),
     ("assist-eval 0 starts", lambda t: assist_eval(t, "--starts", "0"), ["--starts"]),
