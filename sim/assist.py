@@ -33,10 +33,10 @@ Modes (``AssistSettings.mode``)
             (:class:`ReactionLag`, estimated online, 0 to ``lag_max_s``). With a lag believed,
             that comparison explains their late corrections, and the tolerance tightens to
             ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
-            user's own wish.
-            A user who reacts at once keeps ``tau = 0`` and the comparison of the line above. ``need`` is
-            ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi`` (1 when
-            ``need_rad`` is 0): a command that already does what the assist would do is
+            user's own wish. A user who reacts at once keeps ``tau = 0``.
+
+            ``need`` is ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi``
+            (1 when ``need_rad`` is 0): a command that already does what the assist would do is
             executed as given (need compares turn rates; the assist's speed is capped at the
             user's), and the help grows as the command strays. The footprint check
             keeps the tracker's comfort margin for the assist's share of the command
@@ -398,10 +398,13 @@ class ReactionLag:
         if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
             self.history, self.cost, self.mass, self.samples, self.ticks = [], np.zeros(n), np.zeros(n), 0, 0
             self.dt_s = dt_s
+        if not (math.isfinite(user[1]) and math.isfinite(assist[1])):  # nothing to learn from
+            self.interrupt()
+            return assist
         self.history.append((float(assist[0]), float(assist[1])))
         del self.history[:-n]
-        if n == 1 or not (math.isfinite(user[1]) and math.isfinite(assist[1])):
-            return self.history[-1 - min(self.ticks, len(self.history) - 1)]
+        if n == 1:
+            return self.history[-1]
         past = np.array([w for _, w in reversed(self.history)])  # lag 0, 1, ... ticks
         rate = min(1.0, dt_s / s.lag_time_s)
         # Exponential sums of the differences and of their weights: their ratio is a mean that

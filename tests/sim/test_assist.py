@@ -370,4 +370,6 @@ def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
     lag.interrupt()
     assert lag.update((0.6, 0.1), (0.6, 0.2), 1 / 30) == (0.6, 0.2)
     lag.update((0.6, float("nan")), (0.6, 0.3), 1 / 30)
+    lag.update((0.6, 0.3), (0.6, float("inf")), 1 / 30)
+    lag.update((0.6, 0.3), (0.6, 0.2), 1 / 30)
     assert np.isfinite(lag.cost).all()
