@@ -110,7 +110,8 @@ def _recording(tmp_path, out):
     deadline = time.time() + 60
     while time.time() < deadline:
         temps = list(out.parent.glob(f".{out.name}.*.tmp"))
-        if temps and temps[0].read_text().count("\n") >= 60:
+        # 60 recorded ticks: count the data rows, not the header's lines.
+        if temps and sum(ln[:1].isdigit() for ln in temps[0].read_text().splitlines()) >= 60:
             return proc, temps[0]
         time.sleep(0.05)
     proc.kill()
