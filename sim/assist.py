@@ -23,7 +23,8 @@ Modes (``AssistSettings.mode``)
             ``confidence`` is the intent filter's certainty (0 for a uniform belief, 1 for one
             goal). ``agreement`` is ``exp(-(dpsi_lp / agreement_rad)^2)``, where ``dpsi`` is the
             difference between the headings the two commands reach in ``agreement_horizon_s``
-            (clipped to +-pi; +-pi while the assist would turn on the spot) and ``dpsi_lp``
+            (clipped to +-pi; +-pi while the user drives on where the assist would turn on the
+            spot) and ``dpsi_lp``
             its low-pass filter with time constant ``agreement_time_s``. Zero-mean errors (tremor, overshoot) average
             out and keep the assist; a user who steers persistently elsewhere (another door,
             another goal) takes the command back within about a second.
@@ -34,6 +35,11 @@ Modes (``AssistSettings.mode``)
             that comparison explains their late corrections, and the tolerance tightens to
             ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
             user's own wish. A user who reacts at once keeps ``tau = 0``.
+
+            A turn on the spot (the user's speed within ``still_mps``) is blended too, in its
+            turn rate only: a user who reacts late overshoots the heading they turn to, back
+            and forth (the loop's gain times the lag exceeds pi/2), and the assist, turning to
+            the way from the present heading, steadies the turn.
 
             ``need`` is ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi``
             (1 when ``need_rad`` is 0): a command that already does what the assist would do is
@@ -315,23 +321,28 @@ class Assistant:
         goal = int(np.argmax(belief))
         if s.mode == "off":
             return AssistStep(user, user, user, 0.0, belief.copy(), goal)
-        if not (s.mode == "blend" and user[0] > s.still_mps):
-            # No assist command this tick (a stop, a turn on the spot, reversing): the history
-            # the lag compares with would go stale across it, so it starts again after.
-            self.lag.interrupt()
         if abs(user[0]) <= s.still_mps and abs(user[1]) <= s.still_radps:
+            self.lag.interrupt()
             return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), goal, self.lag.lag_s)
+        spot = abs(user[0]) <= s.still_mps  # a turn on the spot
+        assisted = s.mode == "blend" and (user[0] > s.still_mps or spot)
+        if not assisted:
+            # No assist command this tick (a stop, reversing): the history the lag compares
+            # with would go stale across it, so it starts again after.
+            self.lag.interrupt()
         assist, weight, comfort = user, 0.0, self.ctl.footprint_margin_m
-        if s.mode == "blend" and user[0] > s.still_mps:
+        if assisted:
             assist = self._assist_command(xy_m, yaw_rad, now_m, user, current)
+            if spot:  # in a turn on the spot the assist helps with the turn rate only
+                assist = (user[0], assist[1])
             # Agreement compares the user with the assist as it was one reaction time ago (what
             # the user is answering now); need, with the assist now.
             then = self.lag.update(user, assist, dt_s)
-            dpsi_then = self._dpsi(then, user)
+            dpsi_then = self._dpsi(then, user, spot_rule=not self.lag.ticks)
             dpsi = self._dpsi(assist, user)
             self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi_then - self.dpsi_lp)
             # A believed lag is a model of the user: a command it does not explain is their own.
-            tolerance = s.agreement_rad * (s.lag_agreement_share if self.lag.ticks else 1.0)
+            tolerance = s.agreement_rad * (1.0 - (1.0 - s.lag_agreement_share) * self.lag.evidence)
             agreement = _gauss(self.dpsi_lp, tolerance)
             need = 1.0 if s.need_rad == 0 else 1.0 - _gauss(dpsi, s.need_rad)
             weight = s.max_weight * self.belief.confidence * agreement * need
@@ -348,12 +359,15 @@ class Assistant:
             )  # fmt: skip
         return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal, self.lag.lag_s)
 
-    def _dpsi(self, assist: tuple[float, float], user: tuple[float, float]) -> float:
-        """The heading difference the two commands reach in ``agreement_horizon_s``, radians."""
+    def _dpsi(self, assist: tuple[float, float], user: tuple[float, float], *, spot_rule: bool = True) -> float:
+        """The heading difference the two commands reach in ``agreement_horizon_s``, radians.
+        ``spot_rule``: a user driving on where the assist would turn on the spot is as far from
+        it as it gets (off for a past command, whose turn on the spot a late user answers with
+        its turn rate while already moving off)."""
         s = self.settings
         # Clipped, not wrapped: turning a full circle apart is as far apart as it gets.
         dpsi = min(max((assist[1] - user[1]) * s.agreement_horizon_s, -math.pi), math.pi)
-        if assist[0] <= 0:  # it would turn on the spot: as far apart as it gets, on the side it was
+        if spot_rule and assist[0] <= 0 < user[0] - s.still_mps:  # on the side it was
             dpsi = math.copysign(math.pi, self.dpsi_lp if self.dpsi_lp != 0 else dpsi)
         return dpsi
 
@@ -363,12 +377,16 @@ class ReactionLag:
     assisted driving) at which the assist's past turn rate best explains the user's present one.
 
     Each assisted tick (the history starts again after any tick without an assist command: a
-    stop, a turn on the spot, reversing), for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
+    stop, reversing), for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
     with ``c = lag_cap_radps`` enters an exponential mean with time constant ``lag_time_s``. The
     cap keeps a user who turns elsewhere, far from every lag alike, from pointing at any lag. The
     lag of least mean is believed only if that mean is below ``lag_gain`` times the zero lag's:
     a lag must explain a clear share of what the present comparison leaves unexplained, so a user
     who reacts at once, or drives straight (where every lag fits alike), keeps a lag of 0.
+
+    ``evidence`` grows from 0 (the ratio of the two means is 1) to 1 (it is ``lag_gain`` or less):
+    the tolerance tightens with it, so that the tolerance does not jump where a lag stops being
+    believed (a jump re-engaged the assist for a tick while the user turned elsewhere).
     """
 
     def __init__(self, settings: AssistSettings):
@@ -378,6 +396,7 @@ class ReactionLag:
         self.mass = np.zeros(0)
         self.samples = 0
         self.ticks = 0
+        self.evidence = 0.0
         self.dt_s = 0.0
 
     @property
@@ -397,6 +416,7 @@ class ReactionLag:
         n = int(round(s.lag_max_s / dt_s)) + 1 if dt_s > 0 else 1
         if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
             self.history, self.cost, self.mass, self.samples, self.ticks = [], np.zeros(n), np.zeros(n), 0, 0
+            self.evidence = 0.0
             self.dt_s = dt_s
         if not (math.isfinite(user[1]) and math.isfinite(assist[1])):  # nothing to learn from
             self.interrupt()
@@ -418,7 +438,12 @@ class ReactionLag:
         judged = self.mass >= 0.5 * (1.0 - (1.0 - rate) ** self.samples)
         mean = np.where(judged, self.cost / np.maximum(self.mass, 1e-300), np.inf)
         best = int(np.argmin(mean))
-        self.ticks = best if mean[best] < s.lag_gain * mean[0] else 0
+        ratio = mean[best] / mean[0] if mean[0] > 0 else 1.0
+        self.ticks = best if ratio < s.lag_gain else 0
+        if 0 < s.lag_gain < 1:
+            self.evidence = min(1.0, max(0.0, (1.0 - ratio) / (1.0 - s.lag_gain)))
+        else:
+            self.evidence = float(self.ticks > 0)
         return self.history[-1 - min(self.ticks, len(self.history) - 1)]
 
 

@@ -355,6 +355,58 @@ def test_a_late_user_who_turns_on_the_spot_or_reverses_then_drives_on_keeps_auth
     assert turned < math.radians(30)
 
 
+def _late_spot_turn(assistant, lag_s=1.0, dt=1 / 30, first_radps=-1.5):
+    """A user who turns on the spot answering the assist's turn rate ``lag_s`` late (turning at
+    ``first_radps`` until the first answer is due)."""
+    seen = []
+    step = assistant.step
+
+    def recording_step(*args, **kwargs):
+        out = step(*args, **kwargs)
+        seen.append(out.assist[1])
+        return out
+
+    assistant.step = recording_step
+
+    def user(t, xy, yaw):
+        k = len(seen) - int(round(lag_s / dt))
+        return 0.0, seen[k] if k >= 0 else first_radps
+
+    return user
+
+
+def test_a_late_users_turn_on_the_spot_is_steadied(one_goal):
+    """Turning on the spot to face the way, a user who answers 1 s late overshoots back and forth
+    without end (the heading loop's gain times the lag exceeds pi/2); the blend, having learnt the
+    lag from the turn itself, steadies the chair on the way. With no assist weight it does not."""
+    yaw0 = 2.5  # the way is east, 2.5 rad to the right
+    errors = {}
+    for max_weight in (0.0, 0.85):
+        assistant = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=max_weight))
+        steps = _drive(assistant, (1.5, 3.0), yaw0, _late_spot_turn(assistant), 12.0)
+        assert all(s.executed[0] == 0.0 for s, _, _ in steps)
+        errors[max_weight] = [abs(math.remainder(yaw, 2 * math.pi)) for _, _, yaw in steps[-60:]]
+        if max_weight:
+            assert abs(max(s.lag_s for s, _, _ in steps) - 1.0) <= 0.1
+    assert max(errors[0.0]) > 1.0
+    assert max(errors[0.85]) < 0.1
+
+
+def test_a_turn_on_the_spot_elsewhere_is_followed_within_a_second(one_goal):
+    """A sustained turn on the spot away from the way is the user's: within about a second the
+    chair turns at their rate, for a prompt user and for one whose 1 s lag the blend believes."""
+    for late in (False, True):
+        assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+        xy, yaw = (1.5, 3.0), 0.0
+        if late:
+            steps = _drive(assistant, xy, 1.0, _late_copy(assistant), 4.0)
+            assert assistant.lag.lag_s > 0.5
+            _, xy, yaw = steps[-1]
+        turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.0, 0.8), 2.0)
+        after = [s.executed[1] for s, _, _ in turn[33:]]  # from 1.1 s on (measured: 1.03 s)
+        assert min(after) > 0.85 * 0.8, late
+
+
 def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
     """With a lag believed the tolerance is a share of ``agreement_rad``: a clinician's smaller
     tolerance stays smaller."""
