@@ -300,6 +300,13 @@ def test_the_reaction_lag_is_the_delay_of_a_late_user_and_zero_for_others():
         for a, u in zip(assist, other, strict=True):
             lag.update((0.6, u), (0.6, a), 1 / 30)
         assert lag.ticks == 0
+    # A user turning steadily their own way while the assist's rate drifts (it turns back as the
+    # chair turns away) has no lag: a past assist command lying nearer their rate explains nothing.
+    for rate in (0.1, 0.3, -0.5):
+        lag = ReactionLag(AssistSettings())
+        for k in range(300):
+            lag.update((0.0, rate), (0.0, -2.5 * rate * k / 30), 1 / 30)
+        assert lag.ticks == 0 and lag.evidence < 1e-9, rate
     # Turned off, it returns the assist's present command.
     lag = ReactionLag(AssistSettings(lag_max_s=0.0))
     for a, u in zip(assist, user, strict=True):
@@ -341,8 +348,8 @@ def test_a_late_user_is_helped_and_still_released_within_a_second(one_goal):
 
 @pytest.mark.parametrize("manoeuvre", [(0.0, 1.0), (0.0, -1.0), (-0.3, 0.8)])
 def test_a_late_user_who_turns_on_the_spot_or_reverses_then_drives_on_keeps_authority(one_goal, manoeuvre):
-    """The lag compares with the assist's commands since the last tick it had none: after a turn
-    on the spot or a reverse, the command from before it does not pass for agreement."""
+    """After a turn on the spot (whose ticks enter the lag's history) or a reverse (after which
+    the history starts again), the assist's command from before it does not pass for agreement."""
     assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
     steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
     assert assistant.lag.lag_s > 0.5
@@ -355,41 +362,71 @@ def test_a_late_user_who_turns_on_the_spot_or_reverses_then_drives_on_keeps_auth
     assert turned < math.radians(30)
 
 
-def _late_spot_turn(assistant, lag_s=1.0, dt=1 / 30, first_radps=-1.5):
-    """A user who turns on the spot answering the assist's turn rate ``lag_s`` late (turning at
-    ``first_radps`` until the first answer is due)."""
-    seen = []
-    step = assistant.step
+def test_a_late_drivers_turn_on_the_spot_is_steadied(one_goal):
+    """The simulated driver who reacts 1 s late (sim/users.py, severity 1), starting faced away
+    from the way, turns on the spot back and forth without end (the heading loop's gain times
+    the lag exceeds pi/2) and never leaves the start. The blend, braking the turn once it has
+    learnt the lag, steadies it, and the chair drives off toward the goal."""
+    from types import SimpleNamespace
 
-    def recording_step(*args, **kwargs):
-        out = step(*args, **kwargs)
-        seen.append(out.assist[1])
-        return out
+    from hfnav.planner.field import solve_field
+    from hfnav.sim.users import make_user
 
-    assistant.step = recording_step
+    field = solve_field(one_goal.cspace.occupied, one_goal.goal)
+    for yaw0 in (2.5, -2.0, 3.0):
+        reached_x = {}
+        for max_weight in (0.0, 0.85):
+            assistant = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=max_weight))
+            driver = make_user(one_goal, field, "delay", 1.0, np.random.default_rng(0))
 
-    def user(t, xy, yaw):
-        k = len(seen) - int(round(lag_s / dt))
-        return 0.0, seen[k] if k >= 0 else first_radps
+            def user(t, xy, yaw, driver=driver):
+                latch = driver.poll(t, SimpleNamespace(xy_m=xy, yaw_rad=yaw))
+                return latch.v_mps, latch.omega_radps
 
-    return user
+            steps = _drive(assistant, (1.5, 3.0), yaw0, user, 12.0)
+            reached_x[max_weight] = steps[-1][1][0]
+        assert reached_x[0.0] < 2.0, yaw0  # still at the start (x = 1.5 m)
+        assert reached_x[0.85] > 4.5, yaw0
 
 
-def test_a_late_users_turn_on_the_spot_is_steadied(one_goal):
-    """Turning on the spot to face the way, a user who answers 1 s late overshoots back and forth
-    without end (the heading loop's gain times the lag exceeds pi/2); the blend, having learnt the
-    lag from the turn itself, steadies the chair on the way. With no assist weight it does not."""
-    yaw0 = 2.5  # the way is east, 2.5 rad to the right
-    errors = {}
-    for max_weight in (0.0, 0.85):
-        assistant = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=max_weight))
-        steps = _drive(assistant, (1.5, 3.0), yaw0, _late_spot_turn(assistant), 12.0)
-        assert all(s.executed[0] == 0.0 for s, _, _ in steps)
-        errors[max_weight] = [abs(math.remainder(yaw, 2 * math.pi)) for _, _, yaw in steps[-60:]]
-        if max_weight:
-            assert abs(max(s.lag_s for s, _, _ in steps) - 1.0) <= 0.1
-    assert max(errors[0.0]) > 1.0
-    assert max(errors[0.85]) < 0.1
+def test_on_the_spot_the_assist_only_brakes_the_users_turn(one_goal):
+    """Over seeded random turns on the spot, from fresh and from a believed 1 s lag: the executed
+    turn rate has the user's sign and at most their size, and the chair does not move off."""
+    rng = np.random.default_rng(7)
+    for late in (False, True):
+        assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+        xy, yaw = (1.5, 3.0), float(rng.uniform(-np.pi, np.pi))
+        if late:
+            steps = _drive(assistant, xy, 1.0, _late_copy(assistant), 4.0)
+            assert assistant.lag.lag_s > 0.5
+            _, xy, yaw = steps[-1]
+        for _ in range(6):
+            w = float(rng.choice([-1, 1]) * rng.uniform(0.06, 1.5))
+            v = float(rng.uniform(-0.02, 0.02))
+            steps = _drive(assistant, xy, yaw, lambda t, xy, yaw, c=(v, w): c, 1.0)
+            for step, _, _ in steps:
+                ve, we = step.executed
+                assert we * w >= 0 and abs(we) <= abs(w) + 1e-12
+                assert ve * v >= 0 and abs(ve) <= abs(v) + 1e-12
+            _, xy, yaw = steps[-1]
+
+
+@pytest.mark.parametrize("rate_radps", [0.1, 0.2, 0.3, 0.5, -0.3])
+def test_a_prompt_users_gentle_turn_on_the_spot_is_executed_as_given(one_goal, rate_radps):
+    """No reaction lag believed, no help on the spot: a gentle sustained turn is the user's."""
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.5, 3.0), 0.0, lambda t, xy, yaw: (0.0, rate_radps), 5.0)
+    assert steps[-1][2] == pytest.approx(5.0 * rate_radps, rel=0.05)
+
+
+def test_a_late_answer_to_a_turn_on_the_spot_while_moving_off_is_agreement(one_goal):
+    """The +-pi of "the user drives on where the assist would turn on the spot" holds for the
+    present assist command, not for the past one a late user is answering: they answer its turn
+    rate, already moving off."""
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    assert abs(assistant._dpsi((0.0, 1.0), (0.3, 1.0))) == pytest.approx(math.pi)
+    assert assistant._dpsi((0.0, 1.0), (0.3, 1.0), spot_rule=False) == 0.0
+    assert assistant._dpsi((0.2, 1.0), (0.3, 0.4)) == pytest.approx(0.6)
 
 
 def test_a_turn_on_the_spot_elsewhere_is_followed_within_a_second(one_goal):
