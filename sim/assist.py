@@ -32,20 +32,25 @@ Modes (``AssistSettings.mode``)
             Reaction time: a user who reacts late answers the chair as it was, so their command
             is compared with the assist's command one reaction time ``tau`` ago
             (:class:`ReactionLag`, estimated online, 0 to ``lag_max_s``). With a lag believed,
-            that comparison explains their late corrections, and the tolerance tightens to
+            that comparison explains their late corrections, and the tolerance tightens toward
             ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
-            user's own wish. A user who reacts at once keeps ``tau = 0``.
+            user's own wish; it tightens with the estimate's ``evidence`` (0 to 1), so that it
+            does not jump where a lag starts or stops being believed. A user who reacts at once
+            keeps ``tau = 0``. Against the past command the +-pi rule above is off: a late user
+            answers an on-the-spot turn with its turn rate, already moving off.
 
-            A believed lag also changes two things gradually, with its ``evidence`` (0 to 1,
-            :class:`ReactionLag`): the tolerance tightens, and a turn on the spot (the user's
-            speed within ``still_mps``) is blended, in its turn rate only and as a brake: the
-            assist's rate is clipped to lie between 0 and the user's, so the chair never turns
-            the other way, faster, or off the spot, and the weight is scaled by the evidence. A
-            user who reacts late overshoots the heading they turn to, back and forth without end
-            (the heading loop's gain times the lag exceeds pi/2); braked where the chair already
-            points along the way, the turn settles. A prompt user's turn on the spot (no lag,
-            no evidence) is executed as given. And against the past command the +-pi rule above
-            is off: a late user answers an on-the-spot turn with its turn rate, already moving off.
+            A turn on the spot (the user's speed within ``still_mps``) is braked, never helped:
+            a user who reacts late overshoots the heading they turn to, back and forth without
+            end (the heading loop's gain times the lag exceeds pi/2). On the spot the assist's
+            turn rate is clipped to lie between 0 and the user's, so the chair never turns the
+            other way, faster, or off the spot, and the weight is
+            ``max_weight * confidence * explained * need``, where ``explained`` is the share of
+            the user's turn rate that the assist asked for one believed lag ago (clipped to
+            0..1; 0 with no lag believed). Braked where the chair already points along the way,
+            a late answer settles; a turn of the user's own, which the assist did not ask for,
+            is executed as given (at most the longest lag of its start is taken for a late answer).
+
+            A non-finite command is a stop, in every mode.
 
             ``need`` is ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi``
             (1 when ``need_rad`` is 0): a command that already does what the assist would do is
@@ -78,11 +83,10 @@ drives (0.4: 4; no lag model: 3) with every other driver unchanged. (That sweep 
 history was made to start again after a turn on the spot, which then had no assist command; re-run after, the chosen setting
 reached the goal in 6 of the 9, the switch driver's median time ratio 1.21 against 1.24 with no
 lag model, and the ideal driver's command was still changed on 1.5% of ticks.) The brake on the
-spot and the estimate from changes of the turn rates (``lag_change_s``, 0.25 s, set by reasoning:
-several ticks, well under the lags estimated) came after: on the same validation drives the
-delayed driver then reached the goal in 9 of 9 (6 of 9 before), at a median 1.26x the ideal
-driver's time, the switch driver's median time ratio was 1.23, and the tremor, drift and ideal
-drivers were unchanged (the ideal driver's command changed on 1.5% of ticks).
+spot came after, with no new setting: on the same validation drives the delayed driver then
+reached the goal in 9 of 9 (6 of 9 before), at a median 1.14x the ideal driver's time, the
+switch driver's median time ratio was 1.20, and the tremor, drift and ideal drivers were
+unchanged (the ideal driver's command changed on 1.5% of ticks).
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
 ``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
 
@@ -158,7 +162,6 @@ class AssistSettings:
     lag_time_s: float = 5.0
     lag_gain: float = 0.5
     lag_cap_radps: float = 0.5
-    lag_change_s: float = 0.25
     lag_agreement_share: float = 0.625
 
     def __post_init__(self) -> None:
@@ -188,8 +191,6 @@ class AssistSettings:
             raise ValueError("lag_gain must be in [0, 1]")
         if not self.lag_cap_radps > 0:
             raise ValueError("lag_cap_radps must be > 0")
-        if not 0 < self.lag_change_s <= 5:
-            raise ValueError("lag_change_s must be in (0, 5]")
         if not 0 < self.lag_agreement_share <= 1:
             raise ValueError("lag_agreement_share must be in (0, 1]")
 
@@ -331,12 +332,15 @@ class Assistant:
         s = self.settings
         xy_m = np.asarray(xy_m, float)
         user = (float(user[0]), float(user[1]))
+        if not (math.isfinite(user[0]) and math.isfinite(user[1])):  # in every mode, a stop
+            self.lag.interrupt()
+            belief = self.belief.belief
+            return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), int(np.argmax(belief)), self.lag.lag_s)
         belief = self.belief.update(xy_m, yaw_rad, user, dt_s)
         goal = int(np.argmax(belief))
         if s.mode == "off":
             return AssistStep(user, user, user, 0.0, belief.copy(), goal)
-        still = abs(user[0]) <= s.still_mps and abs(user[1]) <= s.still_radps
-        if still or not (math.isfinite(user[0]) and math.isfinite(user[1])):  # a non-finite one stops
+        if abs(user[0]) <= s.still_mps and abs(user[1]) <= s.still_radps:
             self.lag.interrupt()
             return AssistStep(user, (0.0, 0.0), (0.0, 0.0), 0.0, belief.copy(), goal, self.lag.lag_s)
         spot = abs(user[0]) <= s.still_mps  # a turn on the spot
@@ -352,7 +356,7 @@ class Assistant:
             blended = assist
             if spot:
                 # On the spot the assist only brakes the user's turn (never turns the other way or
-                # faster, never moves the chair), and only as far as a reaction lag is believed.
+                # faster, never moves the chair).
                 assist = (user[0], assist[1])
                 lo, hi = sorted((0.0, user[1]))
                 blended = (user[0], min(max(assist[1], lo), hi))
@@ -366,9 +370,13 @@ class Assistant:
             tolerance = s.agreement_rad * (1.0 - (1.0 - s.lag_agreement_share) * self.lag.evidence)
             agreement = _gauss(self.dpsi_lp, tolerance)
             need = 1.0 if s.need_rad == 0 else 1.0 - _gauss(dpsi, s.need_rad)
-            weight = s.max_weight * self.belief.confidence * agreement * need
             if spot:
-                weight *= self.lag.evidence
+                # Only a late answer is braked: the share of the user's turn that the assist asked
+                # for one believed lag ago. A turn of the user's own, or with no lag, is theirs.
+                explained = min(max(then[1] / user[1], 0.0), 1.0) if self.lag.ticks else 0.0
+                weight = s.max_weight * self.belief.confidence * explained * need
+            else:
+                weight = s.max_weight * self.belief.confidence * agreement * need
             # The assist's comfort margin, as far as it has the command: the user's own share
             # gets the safety filter's hard margin.
             share = weight / s.max_weight if s.max_weight > 0 else 0.0
@@ -399,28 +407,28 @@ class ReactionLag:
     """An estimate of the user's reaction time: the lag ``tau`` (0 to ``lag_max_s``, in ticks of
     assisted driving) at which the assist's past turn rate best explains the user's present one.
 
-    What is compared is how the turn rates change, over ``h = lag_change_s``:
-    ``du(t) = omega_user(t) - omega_user(t - h)`` and ``da(t) = omega_assist(t) - omega_assist(t - h)``.
-    Comparing the rates themselves would let a steady turn of the user's own (a constant offset)
-    point at whichever past assist command lay nearest it, while the assist drifted. Each assisted
-    tick (the history starts again after any tick without an assist command: a stop, reversing),
-    for every lag, ``min((du(t) - da(t - tau))^2, c^2)`` with ``c = lag_cap_radps`` enters an
-    exponential mean with time constant ``lag_time_s``. The cap keeps a user who turns elsewhere,
-    far from every lag alike, from pointing at any lag. The lag of least mean is believed only if
-    that mean is below ``lag_gain`` times the zero lag's: a lag must explain a clear share of what
-    the present comparison leaves unexplained, so a user who reacts at once, or drives straight or
-    turns steadily (where every lag fits alike), keeps a lag of 0.
+    Each assisted tick (the history starts again after any tick without an assist command: a
+    stop, reversing), for every lag, ``min((omega_user(t) - omega_assist(t - tau))^2, c^2)``
+    with ``c = lag_cap_radps`` enters an exponential mean with time constant ``lag_time_s``. The
+    cap keeps a user who turns elsewhere, far from every lag alike, from pointing at any lag. The
+    lag of least mean is believed only if that mean is below ``lag_gain`` times the zero lag's:
+    a lag must explain a clear share of what the present comparison leaves unexplained, so a user
+    who reacts at once, or drives straight (where every lag fits alike), keeps a lag of 0. A
+    steady turn of the user's own can still point at a lag while the assist's rate drifts toward
+    it; what the blend does with a lag (compare with the past command, brake a turn on the spot
+    only where that command asked for it) is built to be harmless then.
 
-    ``evidence`` grows from 0 (the ratio of the two means is 1) to 1 (it is ``lag_gain`` or less;
-    with ``lag_gain`` 0 or 1 it is 1 exactly while a lag is believed): the tolerance tightens with
-    it, so that the tolerance does not jump where a lag stops being believed (a jump re-engaged
-    the assist for a tick while the user turned elsewhere), and the help on the spot grows with it.
+    ``evidence`` grows from 0 (the ratio of the best mean to the zero lag's is 1) to 1 (it is
+    ``lag_gain`` or less; with ``lag_gain`` 0 or 1 it is 1 exactly while a lag is believed). It is
+    above 0 also just short of belief, so the agreement tolerance, which tightens with it, does
+    not jump where a lag starts or stops being believed (a jump re-engaged the assist for a tick
+    while a late user turned elsewhere); a prompt user's tolerance may tighten a little with it,
+    which only releases the help sooner.
     """
 
     def __init__(self, settings: AssistSettings):
         self.settings = settings
         self.history: list[tuple[float, float]] = []  # the assist's commands, newest last
-        self.user: list[float] = []  # the user's turn rates, newest last
         self.cost = np.zeros(0)
         self.mass = np.zeros(0)
         self.samples = 0
@@ -437,37 +445,31 @@ class ReactionLag:
         """A tick without an assist command: the next comparisons start from the next command
         (the estimate so far is kept)."""
         self.history.clear()
-        self.user.clear()
 
     def update(self, user: tuple[float, float], assist: tuple[float, float], dt_s: float) -> tuple[float, float]:
         """Record this tick's assist command; return the assist's command one believed lag ago
         (or the oldest recorded since the last interruption, if that is more recent)."""
         s = self.settings
         n = int(round(s.lag_max_s / dt_s)) + 1 if dt_s > 0 else 1
-        m = max(1, int(round(s.lag_change_s / dt_s))) if dt_s > 0 else 1
         if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
             self.history, self.cost, self.mass, self.samples, self.ticks = [], np.zeros(n), np.zeros(n), 0, 0
-            self.user, self.evidence = [], 0.0
+            self.evidence = 0.0
             self.dt_s = dt_s
         if not (math.isfinite(user[1]) and math.isfinite(assist[1])):  # nothing to learn from
             self.interrupt()
             return assist
         self.history.append((float(assist[0]), float(assist[1])))
-        del self.history[: -(n + m)]
-        self.user.append(float(user[1]))
-        del self.user[: -(m + 1)]
-        if n == 1 or len(self.user) <= m:
-            return self.history[-1 - min(self.ticks, len(self.history) - 1)]
+        del self.history[:-n]
+        if n == 1:
+            return self.history[-1]
         past = np.array([w for _, w in reversed(self.history)])  # lag 0, 1, ... ticks
-        change = past[: len(past) - m] - past[m:]  # da(t - tau), tau = 0, 1, ...
-        du = self.user[-1] - self.user[-1 - m]
         rate = min(1.0, dt_s / s.lag_time_s)
         # Exponential sums of the differences and of their weights: their ratio is a mean that
         # does not favour the lags seen for the fewest ticks.
         self.cost *= 1.0 - rate
         self.mass *= 1.0 - rate
-        self.cost[: len(change)] += rate * np.minimum((du - change) ** 2, s.lag_cap_radps**2)
-        self.mass[: len(change)] += rate
+        self.cost[: len(past)] += rate * np.minimum((user[1] - past) ** 2, s.lag_cap_radps**2)
+        self.mass[: len(past)] += rate
         self.samples += 1
         # A lag is judged once its weight is half the zero lag's (seen for about half as long).
         judged = self.mass >= 0.5 * (1.0 - (1.0 - rate) ** self.samples)

@@ -300,13 +300,6 @@ def test_the_reaction_lag_is_the_delay_of_a_late_user_and_zero_for_others():
         for a, u in zip(assist, other, strict=True):
             lag.update((0.6, u), (0.6, a), 1 / 30)
         assert lag.ticks == 0
-    # A user turning steadily their own way while the assist's rate drifts (it turns back as the
-    # chair turns away) has no lag: a past assist command lying nearer their rate explains nothing.
-    for rate in (0.1, 0.3, -0.5):
-        lag = ReactionLag(AssistSettings())
-        for k in range(300):
-            lag.update((0.0, rate), (0.0, -2.5 * rate * k / 30), 1 / 30)
-        assert lag.ticks == 0 and lag.evidence < 1e-9, rate
     # Turned off, it returns the assist's present command.
     lag = ReactionLag(AssistSettings(lag_max_s=0.0))
     for a, u in zip(assist, user, strict=True):
@@ -412,11 +405,25 @@ def test_on_the_spot_the_assist_only_brakes_the_users_turn(one_goal):
 
 
 @pytest.mark.parametrize("rate_radps", [0.1, 0.2, 0.3, 0.5, -0.3])
-def test_a_prompt_users_gentle_turn_on_the_spot_is_executed_as_given(one_goal, rate_radps):
-    """No reaction lag believed, no help on the spot: a gentle sustained turn is the user's."""
+@pytest.mark.parametrize("before", ["fresh", "driven", "late"])
+def test_a_gentle_turn_on_the_spot_of_the_users_own_is_executed_as_given(one_goal, rate_radps, before):
+    """A gentle sustained turn on the spot that the assist did not ask for is the user's, fresh,
+    after driving toward the goal (and a stop), or after a drive whose 1 s lag the blend believes:
+    only a late answer to the assist's own turn is braked, so from 1.3 s on it is followed."""
     assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
-    steps = _drive(assistant, (1.5, 3.0), 0.0, lambda t, xy, yaw: (0.0, rate_radps), 5.0)
-    assert steps[-1][2] == pytest.approx(5.0 * rate_radps, rel=0.05)
+    xy, yaw = (1.5, 3.0), 0.0
+    if before != "fresh":
+        user = _toward((9.0, 3.0)) if before == "driven" else _late_copy(assistant)
+        steps = _drive(assistant, xy, 0.3, user, 2.0 if before == "driven" else 4.0)
+        _, xy, yaw = steps[-1]
+        if before == "late":
+            assert assistant.lag.lag_s > 0.5
+        _, xy, yaw = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.0, 0.0), 0.2)[-1]
+    steps = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.0, rate_radps), 5.0)
+    # A late answer is what the assist asked for a lag ago: at most the longest lag (1.2 s) of
+    # the turn's start is braked.
+    assert all(s.executed[1] / rate_radps >= 0.95 for s, _, _ in steps[39:])
+    assert (steps[-1][2] - yaw) / (5.0 * rate_radps) >= (0.95 if before != "late" else 0.9)
 
 
 def test_a_late_answer_to_a_turn_on_the_spot_while_moving_off_is_agreement(one_goal):
@@ -440,8 +447,38 @@ def test_a_turn_on_the_spot_elsewhere_is_followed_within_a_second(one_goal):
             assert assistant.lag.lag_s > 0.5
             _, xy, yaw = steps[-1]
         turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.0, 0.8), 2.0)
-        after = [s.executed[1] for s, _, _ in turn[33:]]  # from 1.1 s on (measured: 1.03 s)
+        after = [s.executed[1] for s, _, _ in turn[30:]]  # from 1 s on (measured: 0 s prompt, 0.8 s late)
         assert min(after) > 0.85 * 0.8, late
+
+
+@pytest.mark.parametrize("mode", ["off", "safety", "blend"])
+def test_a_non_finite_command_is_a_stop_and_leaves_the_belief_untouched(two_goals, mode):
+    assistant = build_assistant(two_goals, AssistSettings(mode=mode))
+    xy, yaw = np.array([2.0, 3.0]), 0.0
+    now = assistant.footprint_clearance_m(xy, yaw)
+    for bad in ((0.0, math.nan), (0.0, math.inf), (0.5, math.nan), (math.inf, 0.0), (-math.inf, 0.3)):
+        step = assistant.step(xy, yaw, bad, now_m=now, current=(0.0, 0.0), dt_s=1 / 30)
+        assert step.executed == (0.0, 0.0) and step.weight == 0.0
+        assert np.isfinite(step.belief).all()
+    step = assistant.step(xy, yaw, (0.5, 0.0), now_m=now, current=(0.0, 0.0), dt_s=1 / 30)
+    assert all(math.isfinite(c) for c in step.executed) and step.executed[0] > 0
+    assert np.isfinite(step.belief).all() and step.belief.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("rate_radps", "within_ticks"), [(0.8, 30), (0.6, 60)])
+def test_a_late_user_once_released_stays_released(one_goal, rate_radps, within_ticks):
+    """While a late user turns elsewhere the lag stops being believed; the tolerance eases with
+    the evidence instead of jumping back, so the help does not re-engage (with a jump it pulled
+    a 0.6 rad/s turn back to 0.65 of its rate after the release). A gentler turn is let go later."""
+    assistant = build_assistant(one_goal, AssistSettings(mode="blend"))
+    steps = _drive(assistant, (1.5, 3.0), 1.0, _late_copy(assistant), 4.0)
+    assert assistant.lag.lag_s > 0.5
+    _, xy, yaw = steps[-1]
+    turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: (0.5, rate_radps), 5.0)
+    assert turn[-1][0].lag_s == 0.0  # the lag was given up on the way
+    rates = np.array([s.executed[1] for s, _, _ in turn])
+    released = int(np.argmax(rates >= 0.85 * rate_radps))
+    assert 0 < released <= within_ticks and rates[released:].min() >= 0.85 * rate_radps
 
 
 def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
