@@ -4,7 +4,7 @@ Pure logic (no PyBullet): the user's command and the chair's pose in, the comman
 
 Modes (``AssistSettings.mode``)
 -------------------------------
-``off``     the user's command, unchanged.
+``off``     the user's command, unchanged (a non-finite one is a stop, as in every mode).
 ``safety``  a minimal-intervention filter: the autonomous tracker's footprint check
             (:func:`hfnav.sim.controller.checked_command`) applied to the user's command with
             only the hard ``footprint_margin_m``. A command whose footprint, rolled out over
@@ -183,6 +183,8 @@ class AssistSettings:
             raise ValueError("switch_per_s must be >= 0")
         if not self.need_rad >= 0:
             raise ValueError("need_rad must be >= 0")
+        if not (self.still_mps >= 0 and self.still_radps >= 0):
+            raise ValueError("still_mps and still_radps must be >= 0")
         if not 0.0 <= self.lag_max_s <= 5.0:
             raise ValueError("lag_max_s must be in [0, 5]")
         if not 0 < self.lag_time_s <= 600:
@@ -388,7 +390,8 @@ class Assistant:
                 self.ctl, xy_m, yaw_rad, v, omega, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
                 current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
             )  # fmt: skip
-        return AssistStep(user, assist, (v, omega), weight, belief.copy(), goal, self.lag.lag_s)
+        # The assist command logged is the one blended (on the spot, the brake).
+        return AssistStep(user, blended, (v, omega), weight, belief.copy(), goal, self.lag.lag_s)
 
     def _dpsi(self, assist: tuple[float, float], user: tuple[float, float], *, spot_rule: bool = True) -> float:
         """The heading difference the two commands reach in ``agreement_horizon_s``, radians.

@@ -401,6 +401,8 @@ def test_on_the_spot_the_assist_only_brakes_the_users_turn(one_goal):
                 ve, we = step.executed
                 assert we * w >= 0 and abs(we) <= abs(w) + 1e-12
                 assert ve * v >= 0 and abs(ve) <= abs(v) + 1e-12
+                # What is logged as the assist's command is the brake that was blended.
+                assert step.assist[1] * w >= 0 and abs(step.assist[1]) <= abs(w) + 1e-12
             _, xy, yaw = steps[-1]
 
 
@@ -499,3 +501,9 @@ def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
     lag.update((0.6, 0.3), (0.6, float("inf")), 1 / 30)
     lag.update((0.6, 0.3), (0.6, 0.2), 1 / 30)
     assert np.isfinite(lag.cost).all()
+
+
+@pytest.mark.parametrize("field", ["still_mps", "still_radps"])
+def test_a_negative_stop_threshold_is_refused(field):
+    with pytest.raises(ValueError, match="still_mps and still_radps"):
+        AssistSettings(**{field: -0.01})
