@@ -34,8 +34,9 @@ Modes (``AssistSettings.mode``)
             (:class:`ReactionLag`, estimated online, 0 to ``lag_max_s``). With a lag believed,
             that comparison explains their late corrections, and the tolerance tightens toward
             ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
-            user's own wish; it tightens with the estimate's ``evidence`` (0 to 1), so that it
-            does not jump where a lag starts or stops being believed. A user who reacts at once
+            user's own wish; it tightens with the estimate's ``evidence`` (0 to 1: the belief,
+            low-passed with ``agreement_time_s``), so that it does not jump where a lag starts or
+            stops being believed. A user who reacts at once
             keeps ``tau = 0``. Against the past command the +-pi rule above is off: a late user
             answers an on-the-spot turn with its turn rate, already moving off.
 
@@ -86,7 +87,13 @@ lag model, and the ideal driver's command was still changed on 1.5% of ticks.) T
 spot came after, with no new setting: on the same validation drives the delayed driver then
 reached the goal in 9 of 9 (6 of 9 before), at a median 1.14x the ideal driver's time, the
 switch driver's median time ratio was 1.20, and the tremor, drift and ideal drivers were
-unchanged (the ideal driver's command changed on 1.5% of ticks).
+unchanged (the ideal driver's command changed on 1.5% of ticks). The lag's ``evidence`` became
+its belief low-passed (it had grown with the lag's fit, believed or not, and so tightened the
+tolerance for switch drivers whose coarse commands fit a lag at times) after a larger validation
+run, the same scenes with ten starts each (30 drives a driver): the switch driver then reached
+the goal in 30 of 30 (28 of 30, with 8 collisions, before), at a median 1.41x the ideal time
+(1.80x before; 1.47x with no lag model), and the delayed driver in 30 of 30 at 1.14x, as before;
+on the three-start drives every driver was as before (switch 1.20x, ideal 1.5%).
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
 ``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
 
@@ -421,12 +428,17 @@ class ReactionLag:
     it; what the blend does with a lag (compare with the past command, brake a turn on the spot
     only where that command asked for it) is built to be harmless then.
 
-    ``evidence`` grows from 0 (the ratio of the best mean to the zero lag's is 1) to 1 (it is
-    ``lag_gain`` or less; with ``lag_gain`` 0 or 1 it is 1 exactly while a lag is believed). It is
-    above 0 also just short of belief, so the agreement tolerance, which tightens with it, does
-    not jump where a lag starts or stops being believed (a jump re-engaged the assist for a tick
-    while a late user turned elsewhere); a prompt user's tolerance may tighten a little with it,
-    which only releases the help sooner.
+    ``evidence`` (0 to 1) is whether a lag is believed, low-passed over assisted ticks with the
+    agreement's own time constant ``agreement_time_s``: after ``b`` seconds of belief it is
+    ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time constant well
+    above a tick it moves smoothly, so the agreement tolerance, which tightens with it, does not
+    jump where a lag starts or stops being believed (a jump re-engaged the assist for a tick
+    while a late user turned elsewhere). It is 0 until a lag is believed, however well one fits
+    short of belief: a switch user's coarse commands fit a lag fairly well, and when the
+    evidence grew with the fit alone, the tolerance tightened while their present command was
+    compared and the help was taken away where they needed it. Brief beliefs still tighten it
+    for a moment, and across a stop it is kept, as the estimate is, while the comparison starts
+    again from the present command.
     """
 
     def __init__(self, settings: AssistSettings):
@@ -480,10 +492,7 @@ class ReactionLag:
         best = int(np.argmin(mean))
         ratio = mean[best] / mean[0] if mean[0] > 0 else 1.0
         self.ticks = best if ratio < s.lag_gain else 0
-        if 0 < s.lag_gain < 1:
-            self.evidence = min(1.0, max(0.0, (1.0 - ratio) / (1.0 - s.lag_gain)))
-        else:
-            self.evidence = float(self.ticks > 0)
+        self.evidence += min(1.0, dt_s / s.agreement_time_s) * (float(self.ticks > 0) - self.evidence)
         return self.history[-1 - min(self.ticks, len(self.history) - 1)]
 
 

@@ -307,6 +307,56 @@ def test_the_reaction_lag_is_the_delay_of_a_late_user_and_zero_for_others():
     assert lag.lag_s == 0.0
 
 
+def test_the_lags_evidence_is_its_belief_smoothed_not_its_fit():
+    """``evidence`` (which tightens the tolerance) follows whether a lag is believed, low-passed
+    with ``agreement_time_s``, however well a lag fits short of belief (a user half-late,
+    half-prompt, like a switch user's coarse commands): each tick it is at most what that many
+    believed ticks can build up. A lag believed throughout gives 0.9 within a second, and once it
+    is given up the evidence is under 0.1 within a second, never jumping."""
+    from hfnav.sim.assist import ReactionLag
+
+    rng = np.random.default_rng(5)
+    dt = 1 / 30
+    rate = dt / AssistSettings().agreement_time_s
+    for _ in range(8):
+        assist = _smooth_turn_rates(rng, 12.0)
+        delay = int(rng.integers(10, 34))
+        late = np.concatenate([np.zeros(delay), assist[: len(assist) - delay]])
+        mix = float(rng.uniform(0.3, 0.6))  # the share of the command that is late
+        user = mix * late + (1 - mix) * assist + rng.normal(0, 0.05, len(assist))
+        lag, believed = ReactionLag(AssistSettings()), 0
+        for a, u in zip(assist, user, strict=True):
+            lag.update((0.6, u), (0.6, a), dt)
+            believed += lag.ticks > 0
+            assert 0.0 <= lag.evidence <= 1.0 - (1.0 - rate) ** believed + 1e-12
+    assist = _smooth_turn_rates(rng, 16.0)
+    user = np.concatenate([np.zeros(30), assist[:-30]])  # 1 s late, then their own way
+    user[300:] = _smooth_turn_rates(rng, 16.0)[300:]
+    lag, trace, ticks = ReactionLag(AssistSettings()), [], []
+    for a, u in zip(assist, user, strict=True):
+        lag.update((0.6, u), (0.6, a), dt)
+        trace.append(lag.evidence)
+        ticks.append(lag.ticks > 0)
+    ticks = np.array(ticks)
+    on = int(np.nonzero(~ticks[:300])[0][-1]) + 1  # the belief that lasts to the change
+    off = 300 + int(np.argmin(ticks[300:]))
+    assert on < 100 and ticks[on:off].all() and not ticks[off:].any()
+    assert trace[on + 30] >= 0.9 and trace[off + 30] <= 0.1
+    assert np.abs(np.diff(trace)).max() <= rate + 1e-12
+    # No lag model, or none believed: no evidence; a new tick length starts again.
+    for settings in (AssistSettings(lag_max_s=0.0), AssistSettings(lag_gain=0.0)):
+        lag = ReactionLag(settings)
+        for a, u in zip(assist[:300], user[:300], strict=True):
+            lag.update((0.6, u), (0.6, a), dt)
+        assert lag.evidence == 0.0
+    lag = ReactionLag(AssistSettings())
+    for a, u in zip(assist[:300], user[:300], strict=True):
+        lag.update((0.6, u), (0.6, a), dt)
+    assert lag.evidence > 0.9
+    lag.update((0.6, 0.1), (0.6, 0.1), 1 / 20)
+    assert lag.evidence == 0.0
+
+
 def _late_copy(assistant, lag_s=1.0, dt=1 / 30):
     """A user who answers the assist's own turn rate ``lag_s`` late, at 0.6 m/s."""
     seen = []
