@@ -90,10 +90,11 @@ switch driver's median time ratio was 1.20, and the tremor, drift and ideal driv
 unchanged (the ideal driver's command changed on 1.5% of ticks). The lag's ``evidence`` became
 its belief low-passed (it had grown with the lag's fit, believed or not, and so tightened the
 tolerance for switch drivers whose coarse commands fit a lag at times) after a larger validation
-run, the same scenes with ten starts each (30 drives a driver): the switch driver then reached
-the goal in 30 of 30 (28 of 30, with 8 collisions, before), at a median 1.41x the ideal time
-(1.80x before; 1.47x with no lag model), and the delayed driver in 30 of 30 at 1.14x, as before;
-on the three-start drives every driver was as before (switch 1.20x, ideal 1.5%).
+run, the same scenes with ten starts each (30 drives a driver; times the median over the drives):
+the switch driver then reached the goal in 30 of 30 (before, 28 of 30; the other 2 collided and
+never arrived), at a median 1.41x the ideal time (1.80x before; 1.47x with no lag model), and
+the delayed driver in 30 of 30 at 1.14x, as before; on the three-start drives every driver was
+within 0.005x of before (switch 1.20x; the ideal driver's command changed on 1.5% of ticks).
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
 ``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
 
@@ -430,7 +431,7 @@ class ReactionLag:
 
     ``evidence`` (0 to 1) is whether a lag is believed, low-passed over assisted ticks with the
     agreement's own time constant ``agreement_time_s``: after ``b`` seconds of belief it is
-    ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time constant well
+    about ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time constant well
     above a tick it moves smoothly, so the agreement tolerance, which tightens with it, does not
     jump where a lag starts or stops being believed (a jump re-engaged the assist for a tick
     while a late user turned elsewhere). It is 0 until a lag is believed, however well one fits
