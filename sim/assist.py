@@ -36,9 +36,9 @@ Modes (``AssistSettings.mode``)
             ``lag_agreement_share * agreement_rad``, since what the lag does not explain is the
             user's own wish; it tightens with the estimate's ``evidence`` (0 to 1: the belief,
             low-passed with ``agreement_time_s``), so that it does not jump where a lag starts or
-            stops being believed. A user who reacts at once
-            keeps ``tau = 0``. Against the past command the +-pi rule above is off: a late user
-            answers an on-the-spot turn with its turn rate, already moving off.
+            stops being believed. A user who reacts at once keeps ``tau = 0``. Against the past
+            command the +-pi rule above is off: a late user answers an on-the-spot turn with its
+            turn rate, already moving off.
 
             A turn on the spot (the user's speed within ``still_mps``) is braked, never helped:
             a user who reacts late overshoots the heading they turn to, back and forth without
@@ -431,10 +431,10 @@ class ReactionLag:
 
     ``evidence`` (0 to 1) is whether a lag is believed, low-passed over assisted ticks with the
     agreement's own time constant ``agreement_time_s``: after ``b`` seconds of belief it is
-    about ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time constant well
-    above a tick it moves smoothly, so the agreement tolerance, which tightens with it, does not
-    jump where a lag starts or stops being believed (a jump re-engaged the assist for a tick
-    while a late user turned elsewhere). It is 0 until a lag is believed, however well one fits
+    about ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time
+    constant well above a tick it moves smoothly, so the agreement tolerance, which tightens
+    with it, does not jump where a lag starts or stops being believed (a jump re-engaged the
+    assist for a tick while a late user turned elsewhere). It is 0 until a lag is believed, however well one fits
     short of belief: a switch user's coarse commands fit a lag fairly well, and when the
     evidence grew with the fit alone, the tolerance tightened while their present command was
     compared and the help was taken away where they needed it. Brief beliefs still tighten it
