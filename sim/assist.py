@@ -434,12 +434,12 @@ class ReactionLag:
     about ``1 - exp(-b / agreement_time_s)``, and it eases at that rate after. For a time
     constant well above a tick it moves smoothly, so the agreement tolerance, which tightens
     with it, does not jump where a lag starts or stops being believed (a jump re-engaged the
-    assist for a tick while a late user turned elsewhere). It is 0 until a lag is believed, however well one fits
-    short of belief: a switch user's coarse commands fit a lag fairly well, and when the
-    evidence grew with the fit alone, the tolerance tightened while their present command was
-    compared and the help was taken away where they needed it. Brief beliefs still tighten it
-    for a moment, and across a stop it is kept, as the estimate is, while the comparison starts
-    again from the present command.
+    assist for a tick while a late user turned elsewhere). It is 0 until a lag is believed,
+    however well one fits short of belief: a switch user's coarse commands fit a lag fairly
+    well, and when the evidence grew with the fit alone, the tolerance tightened while their
+    present command was compared and the help was taken away where they needed it. Brief
+    beliefs still tighten it for a moment, and across a stop it is kept, as the estimate is,
+    while the comparison starts again from the present command.
     """
 
     def __init__(self, settings: AssistSettings):
