@@ -28,10 +28,10 @@ demo: install
 	@echo "next: open runs/office_fields.png, or review the run with: $(BIN)/rerun runs/office.rrd"
 
 test: install-dev
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 test-fast: install-dev
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
 
 lint: install-dev
 	$(BIN)/ruff check planner sim tools tests

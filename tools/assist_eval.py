@@ -20,7 +20,7 @@ from hfnav.sim.assist_eval import CONDITIONS
 from hfnav.sim.users import USER_MODELS
 from hfnav.tools.common import InputError, Progress, number_type, positive_int, seed
 from hfnav.tools.output import OutputSet, write_json
-from hfnav.tools.teleop import add_assist_options, assist_settings
+from hfnav.tools.teleop import add_assist_options, assist_record, assist_settings
 
 severity = number_type(float, lambda v: 0.0 <= v <= 1.0, "must be between 0 and 1", "severity")
 MAX_STARTS = 1000
@@ -92,8 +92,7 @@ def main(args) -> int:
                 "seed": args.seed,
                 "starts": [{"xy_m": list(map(float, xy)), "yaw_rad": float(yaw)} for xy, yaw in starts],
                 "profile": profile_source,
-                "assist_release_s": args.assist_release_s,
-                "assist_tolerance_rad": args.assist_tolerance_rad,
+                **assist_record(args),
                 "summary": summary,
                 "episodes": rows,
             },

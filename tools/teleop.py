@@ -80,6 +80,15 @@ def assist_settings(args, mode: str) -> AssistSettings:
     )  # fmt: skip
 
 
+def assist_record(args) -> dict:
+    """The blend's settings of the command line, as a recording or a result file states them."""
+    return {
+        "assist_release_s": args.assist_release_s,
+        "assist_tolerance_rad": args.assist_tolerance_rad,
+        "assist_max_lag_s": args.assist_max_lag_s,
+    }
+
+
 def live_address(url: str | None) -> str | None:
     """``url`` if a Rerun viewer answers there within 2 s; otherwise one warning and None."""
     if url is None:
@@ -167,11 +176,7 @@ def main(args) -> int:
                 "seed": args.seed,
                 "input": source.describe(),
                 "assist": args.assist,
-                **(
-                    {"assist_release_s": args.assist_release_s, "assist_tolerance_rad": args.assist_tolerance_rad}
-                    if args.assist == "blend"
-                    else {}
-                ),
+                **(assist_record(args) if args.assist == "blend" else {}),
                 **({"assist_field": str(args.profile or "generic")} if args.assist == "blend" else {}),
                 **(
                     {

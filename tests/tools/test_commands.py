@@ -163,3 +163,21 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     again = tmp_path / "f.json"
     hfnav("assist-eval", SCENARIOS / "gallery.toml", "--user", "tremor", "--starts", "2", "--out", again)
     assert json.loads(again.read_text())["episodes"] == report["episodes"]
+
+
+@pytest.mark.parametrize("command", ["teleop", "assist-eval"])
+def test_the_blend_options_reach_the_assist_and_its_record(command):
+    from hfnav.tools.cli import build_parser
+    from hfnav.tools.teleop import assist_record, assist_settings
+
+    base = (
+        [command, "s.toml", "--out", "x.csv"]
+        if command == "teleop"
+        else [command, "s.toml", "--user", "switch", "--out", "x.json"]
+    )
+    default = build_parser().parse_args(base)
+    given = build_parser().parse_args([*base, "--assist-max-lag-s", "0.5", "--assist-release-s", "0.8"])
+    assert assist_settings(default, "blend").lag_max_s == 1.2
+    s = assist_settings(given, "blend")
+    assert s.lag_max_s == 0.5 and s.agreement_time_s == 0.8 and s.mode == "blend"
+    assert assist_record(given) == {"assist_release_s": 0.8, "assist_tolerance_rad": 0.8, "assist_max_lag_s": 0.5}
