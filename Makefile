@@ -1,6 +1,7 @@
 # hfnav: `make demo`, `make test`. Each target installs what it needs first.
 #   make demo       the runtime only (no test tools, no Ray), then one scenario
-#   make test       the whole suite (installs the dev extra: pytest, ruff, hypothesis, Ray)
+#   make test       the whole suite on every core (installs the dev extra: pytest, pytest-xdist, ruff,
+#                   hypothesis, Ray)
 #   make test-fast  the suite without the simulation-heavy tests marked slow
 PYTHON ?= python3
 VENV := .venv

@@ -51,6 +51,9 @@ def test_script_errors_name_file_and_line(tmp_path):
 
 
 @pytest.mark.slow
+# Under pytest-xdist the worker has threads, and Python 3.12+ warns at fork(); the child only
+# changes directory and execs, so nothing a thread holds is used in it.
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
 @pytest.mark.parametrize("assist", ["off", "blend"])
 def test_terminal_teleop_through_a_pty(tmp_path, assist):
     out = tmp_path / "demo.csv"
@@ -88,6 +91,7 @@ def test_terminal_teleop_through_a_pty(tmp_path, assist):
         assert user.max() == pytest.approx(0.5, abs=1e-6)
         assert executed.max() <= 0.5 + 1e-6  # never faster than asked
         assert rec.columns["assist_weight"].max() > 0.3  # it helped
+        assert rec.header["assist_max_lag_s"] == "1.2" and rec.header["assist_release_s"] == "0.4"
         stop = int(np.flatnonzero((user == 0) & (np.arange(len(user)) > np.argmax(user)))[0])
         assert executed[stop] == 0.0 and rec.columns["omega_executed_radps"][stop] == 0.0  # a stop at once
         return

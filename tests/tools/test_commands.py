@@ -159,6 +159,7 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
         and by[(1, "unassisted")]["hausdorff_to_demo_m"] is None
     )
     assert report["starts"][0]["xy_m"] == pytest.approx([0.75, 5.0], abs=1e-9)
+    assert (report["assist_release_s"], report["assist_tolerance_rad"], report["assist_max_lag_s"]) == (0.4, 0.8, 1.2)
     # The same seed drives the same episodes.
     again = tmp_path / "f.json"
     hfnav("assist-eval", SCENARIOS / "gallery.toml", "--user", "tremor", "--starts", "2", "--out", again)
