@@ -27,7 +27,7 @@ import math
 import tempfile
 import time
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -228,18 +228,18 @@ def evaluate_pair(
 
 
 def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), drives: dict | None = None) -> list[dict]:
-    """Every pair, case and method. ``quick`` (a smoke run) keeps the return trips, the new model
-    and the generic field, on the three preferences' pairs.
+    """Every pair, case and method. ``quick`` (a smoke run) keeps the first preference's return
+    trip, with the new model, the per-cell profile and the generic field.
 
     ``drives`` (optional) receives each pair's driven paths: ``drives[pair][(variant, method)]``.
     """
     methods = ("generic", "transfer", "cells") if quick else METHODS
+    pairs = load_pairs()
+    if quick:
+        first = next(p for p in pairs if p.train_role == "train")
+        pairs = [replace(first, cases=tuple(c for c in first.cases if c.variant == "reverse"))]
     rows = []
-    for pair in load_pairs():
-        if quick:
-            if pair.train_role != "train":
-                continue
-            pair = Pair(pair.name, pair.train, tuple(c for c in pair.cases if c.variant == "reverse"), pair.train_role)
+    for pair in pairs:
         keep = drives.setdefault(pair.name, {}) if drives is not None else None
         rows += evaluate_pair(pair, methods=methods, splits=splits, say=say, drives=keep)
     return rows
@@ -263,8 +263,6 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None) -> dict:
     mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
     without collision. ``kind`` is "features" (the transfer model, on the preferences' validation
     cases) or "cells" (the per-cell profile, on its own validation pair)."""
-    from dataclasses import replace
-
     from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
 
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)

@@ -30,7 +30,7 @@ def add_parser(sub, **kw) -> None:
         "bench", help="measure speed and quality side by side; write JSON and Markdown tables", description=__doc__,
         **kw,
     )  # fmt: skip
-    p.add_argument("--quick", action="store_true", help="a smoke run of about two minutes")
+    p.add_argument("--quick", action="store_true", help="a smoke run of about four minutes")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.json", help="results; FILE.md gets the tables")
     p.add_argument("--seed", type=seed, default=0, help="seed of the synthetic maps and random starts")
     p.add_argument("--force", action="store_true", help="overwrite existing FILE.json and FILE.md")

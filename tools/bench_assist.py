@@ -5,7 +5,7 @@ random), under every condition of :mod:`hfnav.sim.assist_eval`; ``blend-learned`
 per-cell profile learned from the scene's demonstration (ward_keep_right's is a held-out one
 of the transfer tests, learned from here as the user's own). Cells run on two worker processes
 (``spawn``), each cell's drivers seeded from the section's generator. ``--quick``: the gallery,
-tremor at severity 1, two starts.
+tremor at severity 1, one start (the scenario's own).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def bench_assist(quick: bool, rng: np.random.Generator, say, *, starts: int = ST
     # The ideal driver under each assist: how often the help changes a good driver's command.
     cells += [] if quick else [(s, "ideal", 0.0) for s in SCENES]
     seeds = rng.integers(0, 2**31, len(cells))
-    tasks = [(s, m, v, 2 if quick else starts, int(seed)) for (s, m, v), seed in zip(cells, seeds, strict=True)]
+    tasks = [(s, m, v, 1 if quick else starts, int(seed)) for (s, m, v), seed in zip(cells, seeds, strict=True)]
     rows: list[dict] = []
     if quick:
         results = map(_cell, tasks)

@@ -73,8 +73,9 @@ def _experiment(name):
 
 def bench_learner(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     rows = []
+    # The smoke run checks that the paper's method runs and reports, not how far it gets.
     budget_iters = 300 if quick else 20_000
-    budget_s = 20.0 if quick else 120.0
+    budget_s = 2.0 if quick else 120.0
     for name in EXPERIMENTS:
         occ, goal, demo = _experiment(name)
         sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(mode="nodes"))
@@ -176,13 +177,13 @@ def _synthetic(n: int, rng: np.random.Generator):
 
 
 def bench_solver(quick: bool, rng: np.random.Generator, say) -> list[dict]:
-    maps = [(f"random_{n}", *_synthetic(n, rng)) for n in ((32, 128, 512) if quick else (32, 128, 512, 1024))]
+    maps = [(f"random_{n}", *_synthetic(n, rng)) for n in ((32, 128) if quick else (32, 128, 512, 1024))]
     names = sorted(p.stem for p in EPIC_DIR.glob("*.png"))
     if quick:
-        names = [n for n in names if n in ("umass", "c_space", "small_maze")]
+        names = ["umass"]
     epic = [(f"epic/{n}", *load_epic_png(EPIC_DIR / f"{n}.png")) for n in names]
     rows = []
-    sor_budget = 5.0 if quick else 60.0
+    sor_budget = 2.0 if quick else 60.0
     from hfnav.tools.bench_scale import naive_splu_seconds
 
     for name, occ, goal in maps + [(n, g.occupied, goal) for n, g, goal in epic]:
@@ -325,7 +326,7 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
     from hfnav.sim.scenario import load_scenario
     from hfnav.sim.transfer import footprint_clearance_m
 
-    names = ("office", "sandbox") if quick else ("apartment", "office", "lounge", "gallery", "sandbox")
+    names = ("office",) if quick else ("apartment", "office", "lounge", "gallery", "sandbox")
     scenes, profiles = {}, {}
     for name in names:
         problem = build_problem(load_scenario(SCENARIOS / f"{name}.toml"))
