@@ -160,7 +160,7 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     )
     assert report["starts"][0]["xy_m"] == pytest.approx([0.75, 5.0], abs=1e-9)
     assert (report["assist_release_s"], report["assist_tolerance_rad"], report["assist_max_lag_s"]) == (0.4, 0.8, 1.2)
-    # The same seed drives the same episodes: start 0's do not depend on how many starts follow.
+    # Start 0 (the scenario's own) drives the same episodes from the same seed, however many starts follow.
     again = tmp_path / "f.json"
     hfnav("assist-eval", SCENARIOS / "gallery.toml", "--user", "tremor", "--starts", "1", "--out", again)
     assert json.loads(again.read_text())["episodes"] == [e for e in report["episodes"] if e["start"] == 0]

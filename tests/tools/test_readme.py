@@ -40,3 +40,28 @@ def test_readme_outputs_do_not_collide():
             outs.append(out if argv[1] != "run" else None)  # run writes NAME.* into a folder
     outs = [o for o in outs if o]
     assert len(outs) == len(set(outs)), outs
+
+
+def test_ci_runs_every_command_after_the_ones_whose_files_it_reads():
+    """CI's smoke run (.ci/readme_commands.py) runs independent chains side by side: every file a
+    README command reads from runs/ must be an earlier command's output in its own chain."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("readme_commands", ROOT / ".ci" / "readme_commands.py")
+    ci = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ci)
+    commands = ci.readme_commands(ROOT / "README.md")
+    assert [c for chain in ci.chains(commands) for c in chain] != [] and len(ci.chains(commands)) > 1
+    for chain in ci.chains(commands):
+        written: set[str] = set()
+        for cmd in chain:
+            argv = shlex.split(cmd)
+            for name in ci.inputs(argv):
+                if name.startswith("runs/"):
+                    assert name in written, f"{cmd!r} reads {name}, which no earlier command of its chain writes"
+            written |= set(ci.outputs(argv))
+    # Each command in exactly one chain, in README order within it.
+    flat = [c for chain in ci.chains(commands) for c in chain]
+    assert sorted(flat) == sorted(commands)
+    for chain in ci.chains(commands):
+        assert [commands.index(c) for c in chain] == sorted(commands.index(c) for c in chain)
