@@ -77,3 +77,19 @@ def test_episode_ends_on_collision_and_counts_it():
     # With the footprint check the same planner stops the chair short of the pillar instead.
     safe = run_episode(problem, field, label="g", start_xy_m=start, start_yaw_rad=0.0, planner=into_the_pillar)
     assert safe.collisions == 0 and not safe.reached_goal
+
+
+def test_random_starts_come_from_the_seed_and_leave_room_to_turn():
+    problem = _problem("office")
+    a = random_starts(problem, 5, np.random.default_rng(3))
+    b = random_starts(problem, 5, np.random.default_rng(3))
+    c = random_starts(problem, 5, np.random.default_rng(4))
+    assert all(np.array_equal(x, y) and t == u for (x, t), (y, u) in zip(a, b, strict=True))
+    assert any(not np.array_equal(x, y) for (x, _), (y, _) in zip(a, c, strict=True))
+    chair = problem.scenario.chair
+    room = 0.5 * np.hypot(chair.length_m, chair.width_m) + chair.inflation_margin_m
+    clearance = problem.grid.obstacle_distance_m(border_is_obstacle=False)
+    for xy, yaw in a:
+        ij = tuple(problem.grid.xy_m_to_ij(xy))
+        assert problem.reachable[ij] and clearance[ij] >= room and -np.pi <= yaw <= np.pi
+        assert problem.distance_to_goal_m(xy) >= 1.0
