@@ -8,8 +8,10 @@ Modes (``AssistSettings.mode``)
 ``safety``  a minimal-intervention filter: the autonomous tracker's footprint check
             (:func:`hfnav.sim.controller.checked_command`) applied to the user's command with
             only the hard ``footprint_margin_m``. A command whose footprint, rolled out over
-            ``check_horizon_s``, keeps that margin passes unchanged; otherwise the nearest
-            command that does (slower, or turned) is executed, or a stop.
+            ``check_horizon_s``, keeps that margin passes unchanged (a reverse of the user's
+            included: reversing costs the check extra only where it was not asked for, and it
+            never reverses faster than asked); otherwise the nearest command that does
+            (slower, or turned) is executed, or a stop.
 ``blend``   linear policy blending (Dragan & Srinivasa, "A policy-blending formalism for shared
             control", IJRR 2013), given as needed (as in Teodorescu & Carlson's "AssistMe",
             2022), then the footprint check::

@@ -188,15 +188,18 @@ def checked_command(
     comfort_margin_m = s.comfort_margin_m if comfort_margin_m is None else comfort_margin_m
     cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
     if reverse:
-        # Backing off a little is how a driver gets a long chair out of a tight corner.
-        cands += [(-0.15, dw) for dw in (0.0, omega, -0.4, 0.4)]
+        # Backing off a little is how a driver gets a long chair out of a tight corner (no
+        # faster than a reverse asked for).
+        back = -0.15 if v >= 0 else max(v, -0.15)
+        cands += [(back, dw) for dw in (0.0, omega, -0.4, 0.4)]
     cands = np.array([c for c in cands if not (c[0] == 0.0 and c[1] == 0.0)] + [(0.0, 0.0)])
     # Keep the comfort margin where some command can, else the hard margin; inside a margin
     # already, get no closer.
     comfort, hard = min(comfort_margin_m, now_m), min(s.footprint_margin_m, now_m)
     # Try the candidates cheapest first, a few at a time: most ticks the requested command
     # itself keeps the comfort margin, and the first in cost order that does is the answer.
-    cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * (cands[:, 0] < 0)
+    # Reversing costs extra only where it was not asked for.
+    cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * ((cands[:, 0] < 0) & (v >= 0))
     order = np.argsort(cost, kind="stable")
     worst = np.full(len(order), -np.inf)
     moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort

@@ -221,6 +221,33 @@ def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
         assert step.executed[0] >= 0.0  # the assist never reverses for a user who does not
 
 
+@pytest.mark.parametrize("mode", ["safety", "blend"])
+def test_a_users_clear_reverse_is_executed_as_given(one_goal, mode):
+    """Minimal intervention holds for reversing too: a reverse that keeps the margins is not
+    traded for a turn on the spot (the check's cost of reversing is for reverses not asked for)."""
+    assistant = build_assistant(one_goal, AssistSettings(mode=mode))
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        xy, yaw = np.array([rng.uniform(3.0, 7.0), rng.uniform(2.0, 4.0)]), float(rng.uniform(-math.pi, math.pi))
+        user = (-float(rng.uniform(0.05, 0.3)), float(rng.uniform(-0.3, 0.3)))
+        now = assistant.footprint_clearance_m(xy, yaw)
+        step = assistant.step(xy, yaw, user, now_m=now, current=user, dt_s=1 / 30)
+        assert step.executed == user
+
+
+@pytest.mark.parametrize("mode", ["safety", "blend"])
+def test_a_slow_reverse_near_a_wall_is_never_made_faster(one_goal, mode):
+    assistant = build_assistant(one_goal, AssistSettings(mode=mode))
+    rng = np.random.default_rng(12)
+    for _ in range(300):  # within a metre of the walls, facing anywhere
+        xy = np.array([rng.choice([rng.uniform(0.6, 1.6), rng.uniform(8.4, 9.4)]), rng.uniform(0.6, 5.4)])
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        user = (-float(rng.uniform(0.021, 0.14)), float(rng.uniform(-0.5, 0.5)))
+        now = assistant.footprint_clearance_m(xy, yaw)
+        step = assistant.step(xy, yaw, user, now_m=now, current=(0.0, 0.0), dt_s=1 / 30)
+        assert user[0] - 1e-12 <= step.executed[0] <= 0.0
+
+
 def test_blend_never_drives_faster_than_asked(two_goals):
     assistant = build_assistant(two_goals, AssistSettings(mode="blend"))
     rng = np.random.default_rng(5)
