@@ -210,7 +210,13 @@ class AssistSettings:
 @dataclass(frozen=True)
 class AssistStep:
     """One tick of shared control: commands ``(v_mps, omega_radps)``, the arbitration weight
-    (0: all user, 1: all assist), the belief over the candidate goals (N,) and the goal assisted."""
+    (0: all user, 1: all assist), the belief over the candidate goals (N,) and the goal assisted.
+
+    ``refused``: the footprint check found no command near the one it was given that keeps its
+    margins, so the chair stopped although the user asked it to move (a turn on the spot that
+    would swing a corner into the margin, say). The user is told (``hfnav teleop``), since only
+    another command of theirs (backing up, turning the other way) gets the chair out.
+    """
 
     user: tuple[float, float]
     assist: tuple[float, float]
@@ -219,6 +225,7 @@ class AssistStep:
     belief: np.ndarray
     goal_index: int
     lag_s: float = 0.0
+    refused: bool = False
 
 
 class GoalBelief:
@@ -395,13 +402,15 @@ class Assistant:
             comfort += share * (self.ctl.comfort_margin_m - self.ctl.footprint_margin_m)
         v = weight * blended[0] + (1.0 - weight) * user[0]
         omega = weight * blended[1] + (1.0 - weight) * user[1]
+        asked = (v, omega)
         if self.ctl.footprint_check:
             v, omega = checked_command(
                 self.ctl, xy_m, yaw_rad, v, omega, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
                 current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
             )  # fmt: skip
+        refused = (v, omega) == (0.0, 0.0) and asked != (0.0, 0.0)
         # The assist command logged is the one blended (on the spot, the brake).
-        return AssistStep(user, blended, (v, omega), weight, belief.copy(), goal, self.lag.lag_s)
+        return AssistStep(user, blended, (v, omega), weight, belief.copy(), goal, self.lag.lag_s, refused)
 
     def _dpsi(self, assist: tuple[float, float], user: tuple[float, float], *, spot_rule: bool = True) -> float:
         """The heading difference the two commands reach in ``agreement_horizon_s``, radians.

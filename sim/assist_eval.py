@@ -21,8 +21,9 @@ Metrics per episode: ``reached``, ``collisions``, ``time_s``, ``path_length_m``,
 ``min_clearance_m`` (the footprint's, from the grid), ``user_effort`` (the integrated change of
 the user's command, ``sum |dv| + (track/2) |domega|``, metres per second), ``disagreement``
 (the share of ticks where the executed command differs from the user's by more than 0.05 m/s
-or 0.1 rad/s), and ``hausdorff_to_demo_m`` from the scenario's own start where it has a
-demonstration.
+or 0.1 rad/s), ``refused_s`` (the time the footprint check stopped the chair while the user
+asked it to move: a deadlock shows as a long refusal) and ``hausdorff_to_demo_m`` from the
+scenario's own start where it has a demonstration.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def drive_simulated(problem, user, start, *, assistant=None, timeout_s: float, d
         "disagreement": round(float(differs.mean()), 4),
         "hausdorff_to_demo_m": None if demo_xy_m is None else round(hausdorff(xy, demo_xy_m, spacing=0.02), 4),
         "mean_weight": round(float(tr["assist_weight"].mean()), 4),
+        "refused_s": round(float(result.refused_s), 3),
         "xy_m": xy,
     }
 
@@ -140,8 +142,9 @@ def evaluate_users(
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Per condition: reach rate, collision-free rate, mean collisions, and the median ratio of
-    time to the ideal driver's from the same start (reached episodes only)."""
+    """Per condition: reach rate, collision-free rate, mean collisions, the median ratio of
+    time to the ideal driver's from the same start (reached episodes only), and the means of
+    disagreement, user effort and refused time."""
     ideal = {r["start"]: r["time_s"] for r in rows if r["condition"] == "ideal" and r["reached"]}
     out = {}
     for cond in dict.fromkeys(r["condition"] for r in rows):
@@ -156,5 +159,6 @@ def summarize(rows: list[dict]) -> dict:
             "median_time_ratio_to_ideal": round(float(np.median(ratios)), 3) if ratios else None,
             "mean_disagreement": round(float(np.mean([r["disagreement"] for r in rs])), 4),
             "mean_user_effort": round(float(np.mean([r["user_effort"] for r in rs])), 3),
+            "mean_refused_s": round(float(np.mean([r["refused_s"] for r in rs])), 3),
         }
     return out

@@ -331,11 +331,12 @@ class RunLog:
                 ]
                 + [
                     rrb.TimeSeriesView(
-                        name=f"weight, reaction lag and goal belief: {lab}",
+                        name=f"weight, reaction lag, refusals and goal belief: {lab}",
                         origin=f"control/{lab}",
                         contents=[
                             f"control/{lab}/assist/assist_weight",
                             f"control/{lab}/assist/reaction_lag_s",
+                            f"control/{lab}/assist/refused",
                             f"control/{lab}/belief/**",
                         ],
                     )  # fmt: skip

@@ -268,11 +268,15 @@ class GamepadInput:
 
 @dataclass
 class TeleopResult:
+    """``refused_s``: time the footprint check stopped the chair while the user asked it to
+    move (:attr:`hfnav.sim.assist.AssistStep.refused`)."""
+
     ticks: int
     time_s: float
     collisions: int
     reached_goal: bool
     end_reason: str
+    refused_s: float = 0.0
 
 
 def teleop(
@@ -295,6 +299,9 @@ def teleop(
     :class:`~hfnav.sim.drive.ChairLoop`). ``source.poll(t_s, state)`` gives the user's command;
     an ``assistant`` (:class:`hfnav.sim.assist.Assistant`) turns it into the executed one, and
     every tick then also records the user's and the assist's commands and the weight.
+    ``status(t_s, state, latch, collisions, refused)`` is called every tick, ``refused`` true
+    while the footprint check stops the chair against the user's command; each such spell is
+    also an event in the ``log``.
     """
     from hfnav.sim.drive import ChairLoop, LoopSettings
 
@@ -304,6 +311,7 @@ def teleop(
     )  # fmt: skip
     goals = np.array(scenario.task.goal_xy_m, float).reshape(-1, 2)
     collisions, touching_before = 0, False
+    refused_ticks, refused_before = 0, False
     reason, tick = "duration", 0
     wall0 = time.perf_counter()
     n_ticks = int(math.ceil(max_duration_s / loop.dt_s))
@@ -324,6 +332,11 @@ def teleop(
             now_m = assistant.footprint_clearance_m(st.xy_m, st.yaw_rad)
             step = assistant.step(st.xy_m, st.yaw_rad, user, now_m=now_m, current=loop.command, dt_s=loop.dt_s)
         request = step.executed if step is not None else user
+        refused = step is not None and step.refused
+        refused_ticks += refused
+        if refused and not refused_before and log is not None:
+            log.log_event("teleop", t_s, "stopped: no command near the user's keeps the footprint margin")
+        refused_before = refused
         extra = {}
         if step is not None:
             extra = {
@@ -346,9 +359,10 @@ def teleop(
                 signals |= {f"assist/{k}": v for k, v in extra.items()}
                 signals |= {f"belief/goal_{k + 1}": float(b) for k, b in enumerate(step.belief)}
                 signals["assist/reaction_lag_s"] = step.lag_s
+                signals["assist/refused"] = float(step.refused)
             log.log_pose("teleop", t_s, st.xy_m, st.yaw_rad, signals)
         if status is not None:
-            status(t_s, st, latch, collisions)
+            status(t_s, st, latch, collisions, refused)
         if latch.quit:
             reason = "quit"
             break
@@ -364,4 +378,4 @@ def teleop(
                 time.sleep(delay)
     st = loop.state()
     reached = bool(len(goals) and np.hypot(*(goals - st.xy_m).T).min() <= scenario.task.goal_radius_m)
-    return TeleopResult(tick + 1, tick * loop.dt_s, collisions, reached, reason)
+    return TeleopResult(tick + 1, tick * loop.dt_s, collisions, reached, reason, refused_ticks * loop.dt_s)

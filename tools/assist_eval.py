@@ -98,12 +98,15 @@ def main(args) -> int:
             },
         )
     print(f"{scenario.name}: {args.user} driver at severity {args.severity:g}, {len(starts)} starts")
-    print(f"{'condition':<14} {'success':>7} {'reached':>7} {'collisions':>10} {'time/ideal':>10} {'disagree':>8}")
+    print(
+        f"{'condition':<14} {'success':>7} {'reached':>7} {'collisions':>10} {'time/ideal':>10} {'disagree':>8}"
+        f" {'refused_s':>9}"
+    )
     for cond, s in summary.items():
         ratio = s["median_time_ratio_to_ideal"]
         print(
             f"{cond:<14} {s['success_rate']:>7.0%} {s['reached_rate']:>7.0%} {s['mean_collisions']:>10.2f} "
-            f"{('-' if ratio is None else f'{ratio:.2f}'):>10} {s['mean_disagreement']:>8.0%}"
+            f"{('-' if ratio is None else f'{ratio:.2f}'):>10} {s['mean_disagreement']:>8.0%} {s['mean_refused_s']:>9.1f}"
         )
     print(f"wrote {args.out}")
     sys.stdout.flush()

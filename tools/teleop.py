@@ -193,11 +193,19 @@ def main(args) -> int:
             }
             interactive = script is None and sys.stderr.isatty()
 
-            def status(t_s, st, latch, collisions):
+            margin_m = scenario.controller.footprint_margin_m
+
+            def status(t_s, st, latch, collisions, refused):
                 if interactive and int(t_s * 30) % 6 == 0:
+                    # While the check holds the chair, say why and what gets it out.
+                    held = (
+                        f"  STOPPED: that would come within {margin_m:.2f} m; back up or turn the other way"
+                        if refused
+                        else ""
+                    )
                     sys.stderr.write(
                         f"\rt {t_s:6.1f} s  v {latch.v_mps:+.2f} m/s  omega {latch.omega_radps:+.2f} rad/s"
-                        f"  at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}   "
+                        f"  at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}{held}\x1b[K"
                     )
                     sys.stderr.flush()
 
@@ -228,6 +236,11 @@ def main(args) -> int:
         return 128 + getattr(interrupted, "signum", 2)
     print(f"recorded {result.ticks} ticks, {result.time_s:.1f} s, to {args.out} (and {rrd_path})")
     print(f"  collisions {result.collisions}, reached goal {result.reached_goal}, ended by {result.end_reason}")
+    if result.refused_s > 0:
+        print(
+            f"  the footprint check stopped the chair for {result.refused_s:.1f} s in all, where no command near"
+            f" yours kept {scenario.controller.footprint_margin_m:.2f} m from obstacles"
+        )
     if result.ticks < 2:
         print("  note: fewer than two poses; learning needs a longer demonstration")
     return 0

@@ -584,3 +584,37 @@ def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
 def test_a_negative_stop_threshold_is_refused(field):
     with pytest.raises(ValueError, match="still_mps and still_radps"):
         AssistSettings(**{field: -0.01})
+
+
+def _against_the_south_wall(problem, assistant, clear_m=0.05):
+    """A pose alongside the room's south wall (yaw 0), its footprint just ``clear_m`` from it."""
+    for y in np.arange(0.2, 1.5, 0.005):
+        xy = np.array([5.0, y])
+        if assistant.footprint_clearance_m(xy, 0.0) >= clear_m:
+            return xy
+    raise AssertionError("no pose alongside the wall")
+
+
+@pytest.mark.parametrize("mode", ["safety", "blend"])
+def test_a_command_the_check_stops_is_flagged_refused_and_no_other(one_goal, mode):
+    """A turn on the spot alongside a wall would swing a corner into the margin: the chair stops,
+    and the step says it refused. Driving on along the wall, a stop, or the same turn in the open
+    are not refusals."""
+    assistant = build_assistant(one_goal, AssistSettings(mode=mode))
+    xy = _against_the_south_wall(one_goal, assistant)
+    now = assistant.footprint_clearance_m(xy, 0.0)
+
+    def step(at, user, current=(0.0, 0.0)):
+        return assistant.step(at, 0.0, user, now_m=assistant.footprint_clearance_m(at, 0.0), current=current,
+                              dt_s=1 / 30)  # fmt: skip
+
+    for w in (0.8, -0.8, 0.3):
+        turn = step(xy, (0.0, w))
+        assert turn.executed == (0.0, 0.0) and turn.refused, (w, now)
+    along = step(xy, (0.3, 0.0), current=(0.3, 0.0))
+    assert along.executed[0] > 0 and not along.refused
+    assert not step(xy, (0.0, 0.0)).refused
+    open_turn = step(np.array([5.0, 3.0]), (0.0, 0.8))
+    assert open_turn.executed[1] > 0 and not open_turn.refused
+    off = build_assistant(one_goal, AssistSettings(mode="off"))
+    assert not off.step(xy, 0.0, (0.0, 0.8), now_m=now, current=(0.0, 0.0), dt_s=1 / 30).refused

@@ -115,13 +115,14 @@ def test_learn_and_teleop_recordings(tmp_path):
     )  # fmt: skip
     verify(tmp_path / "a.rrd")
     rows, listing = contents(tmp_path / "a.rrd")
-    signals = ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "assist_weight", "reaction_lag_s")
+    signals = ("v_user_mps", "v_assist_mps", "v_executed_mps", "omega_user_radps", "assist_weight", "reaction_lag_s",
+               "refused")  # fmt: skip
     for signal in signals:
         assert rows[f"/control/teleop/assist/{signal}"] == ticks, signal
     assert rows["/control/teleop/belief/goal_1"] == ticks
     proc = subprocess.run([str(RERUN), "rrd", "print", "-vvv", str(tmp_path / "a.rrd")], capture_output=True, text=True,
                           env=ENV)  # fmt: skip
-    tabs = ("assist: teleop", "weight, reaction lag and goal belief")  # the blueprint's
+    tabs = ("assist: teleop", "weight, reaction lag, refusals and goal belief")  # the blueprint's
     assert all(tab in proc.stdout for tab in tabs)
 
 

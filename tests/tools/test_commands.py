@@ -150,6 +150,9 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     assert len(report["episodes"]) == 2 * len(conditions)
     by = {(e["start"], e["condition"]): e for e in report["episodes"]}
     assert all(by[(k, "ideal")]["reached"] and by[(k, "ideal")]["collisions"] == 0 for k in range(2))
+    # Without a footprint check nothing is refused; with one, never longer than the drive.
+    assert all(e["refused_s"] == 0 for e in report["episodes"] if e["condition"] in ("ideal", "unassisted"))
+    assert all(0 <= e["refused_s"] <= e["time_s"] + 1 / 30 for e in report["episodes"])
     # The driver follows the wall as they demonstrated: the learned assist agrees and helps, the
     # generic one (straight across the hall) disagrees and mostly lets them be.
     assert by[(0, "unassisted")]["mean_weight"] == 0.0 and by[(0, "blend-learned")]["mean_weight"] > 0.3
@@ -182,3 +185,30 @@ def test_the_blend_options_reach_the_assist_and_its_record(command):
     s = assist_settings(given, "blend")
     assert s.lag_max_s == 0.5 and s.agreement_time_s == 0.8 and s.mode == "blend"
     assert assist_record(given) == {"assist_release_s": 0.8, "assist_tolerance_rad": 0.8, "assist_max_lag_s": 0.5}
+
+
+def test_teleop_says_when_and_how_long_the_footprint_check_stopped_the_chair(tmp_path):
+    """Alongside a wall, a turn on the spot would swing a corner into the 4 cm margin: with the
+    safety filter the chair stops and the summary says for how long; unfiltered it turns."""
+    from hfnav.sim.assist import AssistSettings, build_assistant
+    from tests.sim.test_assist import ROOM, _against_the_south_wall
+
+    probe = tmp_path / "probe.toml"
+    probe.write_text(ROOM.replace("GOALS", "[9.0, 3.0]"))
+    problem = build_problem(load_scenario(probe))
+    xy = _against_the_south_wall(problem, build_assistant(problem, AssistSettings(mode="safety")))
+    room = tmp_path / "room.toml"  # a thin C-space, so that the start may lie this close
+    room.write_text(
+        ROOM.replace("GOALS", "[9.0, 3.0]")
+        .replace("[1.5, 3.0]", f"[{xy[0]:.3f}, {xy[1]:.3f}]")
+        .replace("resolution_m = 0.1", "resolution_m = 0.1\ninflate_m = 0.1")
+    )
+    script = tmp_path / "turn.script"
+    script.write_text("0.0 set 0.0 0.8\n1.5 quit\n")
+    held = hfnav("teleop", room, "--out", tmp_path / "held.csv", "--assist", "safety", "--input", f"script:{script}")
+    assert held.returncode == 0, held.stderr
+    line = next(ln for ln in held.stdout.splitlines() if "footprint check stopped the chair" in ln)
+    assert float(line.split(" for ")[1].split(" s ")[0]) == pytest.approx(1.5, abs=0.1)
+    assert "0.04 m" in line
+    free = hfnav("teleop", room, "--out", tmp_path / "free.csv", "--input", f"script:{script}")
+    assert free.returncode == 0 and "stopped the chair" not in free.stdout
