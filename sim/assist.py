@@ -212,10 +212,11 @@ class AssistStep:
     """One tick of shared control: commands ``(v_mps, omega_radps)``, the arbitration weight
     (0: all user, 1: all assist), the belief over the candidate goals (N,) and the goal assisted.
 
-    ``refused``: the footprint check found no command near the one it was given that keeps its
-    margins, so the chair stopped although the user asked it to move (a turn on the spot that
-    would swing a corner into the margin, say). The user is told (``hfnav teleop``), since only
-    another command of theirs (backing up, turning the other way) gets the chair out.
+    ``refused``: the command handed to the footprint check moved the chair, and the check
+    returned a stop: no command near it keeps the margins (or, inside one already, gets no
+    closer), as for a turn on the spot that would swing a corner into a wall alongside. The user
+    is told (``hfnav teleop``), since only another command of theirs (backing up, say) gets the
+    chair out: the assist never reverses unasked nor drives faster than asked.
     """
 
     user: tuple[float, float]

@@ -18,10 +18,14 @@ recording appears only together with the rest of a command's outputs.) Entity pa
 ``world/learning/<name>/angle_error_rad``            per-cell final angle errors (2D points)
 ``control/<label>/<signal>``                         time series on ``sim_time``
 ``control/<label>/assist/<signal>``                  shared control: user, assist and executed
-                                                     commands, the arbitration weight and the
+                                                     commands, the arbitration weight, the
                                                      estimated reaction lag (``reaction_lag_s``)
+                                                     and ``refused`` (1 while the check stops the
+                                                     chair against the user's command)
 ``control/<label>/belief/goal_<k>``                  the intent filter's belief in goal k
 ``events/<label>/collision``                         collision events
+``events/<label>/refused``                           the footprint check stopping the chair against
+                                                     the user's command (shared control)
 ``learning/<name>/{error,mean_angle_rad,max_angle_rad}``  learning curve on ``iteration``
 
 Images are placed so that one pixel is one cell and world metres are the 2D views' units:
@@ -264,9 +268,10 @@ class RunLog:
         for name, value in signals.items():
             self.rec.log(f"control/{label}/{name}", rr.Scalars(float(value)))
 
-    def log_event(self, label: str, t_s: float, text: str) -> None:
+    def log_event(self, label: str, t_s: float, text: str, *, kind: str = "collision", level: str = "WARN") -> None:
+        """A text event at ``events/<label>/<kind>`` on ``sim_time``."""
         self.rec.set_time("sim_time", duration=float(t_s))
-        self.rec.log(f"events/{label}/collision", rr.TextLog(text, level="WARN"))
+        self.rec.log(f"events/{label}/{kind}", rr.TextLog(text, level=level))
 
     # -- layout -------------------------------------------------------------------------------
     def send_blueprint(

@@ -333,9 +333,11 @@ def teleop(
             step = assistant.step(st.xy_m, st.yaw_rad, user, now_m=now_m, current=loop.command, dt_s=loop.dt_s)
         request = step.executed if step is not None else user
         refused = step is not None and step.refused
-        refused_ticks += refused
         if refused and not refused_before and log is not None:
-            log.log_event("teleop", t_s, "stopped: no command near the user's keeps the footprint margin")
+            log.log_event(
+                "teleop", t_s, "stopped: no command near the user's keeps the footprint margin",
+                kind="refused", level="INFO",
+            )  # fmt: skip
         refused_before = refused
         extra = {}
         if step is not None:
@@ -371,6 +373,7 @@ def teleop(
             break
         if tick == n_ticks:
             break
+        refused_ticks += refused  # counted as executed: the last tick's command never is
         loop.tick(*request)
         if source.realtime:
             delay = wall0 + (tick + 1) * loop.dt_s - time.perf_counter()

@@ -197,15 +197,15 @@ def main(args) -> int:
 
             def status(t_s, st, latch, collisions, refused):
                 if interactive and int(t_s * 30) % 6 == 0:
-                    # While the check holds the chair, say why and what gets it out.
-                    held = (
-                        f"  STOPPED: that would come within {margin_m:.2f} m; back up or turn the other way"
+                    # While the check holds the chair, why and what gets it out, in place of the
+                    # position (the line stays within 80 columns).
+                    where = (
+                        f"STOPPED: within {margin_m:.2f} m; back up"
                         if refused
-                        else ""
+                        else f"at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}"
                     )
                     sys.stderr.write(
-                        f"\rt {t_s:6.1f} s  v {latch.v_mps:+.2f} m/s  omega {latch.omega_radps:+.2f} rad/s"
-                        f"  at ({st.xy_m[0]:.2f}, {st.xy_m[1]:.2f})  collisions {collisions}{held}\x1b[K"
+                        f"\rt {t_s:6.1f} s  v {latch.v_mps:+.2f} m/s  omega {latch.omega_radps:+.2f} rad/s  {where}\x1b[K"
                     )
                     sys.stderr.flush()
 
@@ -239,7 +239,7 @@ def main(args) -> int:
     if result.refused_s > 0:
         print(
             f"  the footprint check stopped the chair for {result.refused_s:.1f} s in all, where no command near"
-            f" yours kept {scenario.controller.footprint_margin_m:.2f} m from obstacles"
+            f" yours kept its footprint {margin_m:.2f} m from obstacles"
         )
     if result.ticks < 2:
         print("  note: fewer than two poses; learning needs a longer demonstration")

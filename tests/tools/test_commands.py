@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from hfnav.planner.grid import OccupancyGrid, save_ros_map
+from hfnav.sim.assist import AssistSettings, build_assistant
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.tools import bench
 from tests.conftest import SCENARIOS
+from tests.sim.test_assist import ROOM, _against_the_south_wall
+from tests.sim.test_rerun_log import contents
 from tests.tools.test_cli_errors import GRID, assert_bad_input, hfnav
 
 DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,3.5,1.5,0\n2,3.5,4.5,0\n"
@@ -152,7 +155,7 @@ def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     assert all(by[(k, "ideal")]["reached"] and by[(k, "ideal")]["collisions"] == 0 for k in range(2))
     # Without a footprint check nothing is refused; with one, never longer than the drive.
     assert all(e["refused_s"] == 0 for e in report["episodes"] if e["condition"] in ("ideal", "unassisted"))
-    assert all(0 <= e["refused_s"] <= e["time_s"] + 1 / 30 for e in report["episodes"])
+    assert all(0 <= e["refused_s"] <= e["time_s"] for e in report["episodes"])
     # The driver follows the wall as they demonstrated: the learned assist agrees and helps, the
     # generic one (straight across the hall) disagrees and mostly lets them be.
     assert by[(0, "unassisted")]["mean_weight"] == 0.0 and by[(0, "blend-learned")]["mean_weight"] > 0.3
@@ -190,9 +193,6 @@ def test_the_blend_options_reach_the_assist_and_its_record(command):
 def test_teleop_says_when_and_how_long_the_footprint_check_stopped_the_chair(tmp_path):
     """Alongside a wall, a turn on the spot would swing a corner into the 4 cm margin: with the
     safety filter the chair stops and the summary says for how long; unfiltered it turns."""
-    from hfnav.sim.assist import AssistSettings, build_assistant
-    from tests.sim.test_assist import ROOM, _against_the_south_wall
-
     probe = tmp_path / "probe.toml"
     probe.write_text(ROOM.replace("GOALS", "[9.0, 3.0]"))
     problem = build_problem(load_scenario(probe))
@@ -208,7 +208,12 @@ def test_teleop_says_when_and_how_long_the_footprint_check_stopped_the_chair(tmp
     held = hfnav("teleop", room, "--out", tmp_path / "held.csv", "--assist", "safety", "--input", f"script:{script}")
     assert held.returncode == 0, held.stderr
     line = next(ln for ln in held.stdout.splitlines() if "footprint check stopped the chair" in ln)
-    assert float(line.split(" for ")[1].split(" s ")[0]) == pytest.approx(1.5, abs=0.1)
+    drive_s = float(held.stdout.split(" ticks, ")[1].split(" s,")[0])
+    refused_s = float(line.split(" for ")[1].split(" s ")[0])
+    assert drive_s == pytest.approx(1.5, abs=0.05) and drive_s - 0.1 <= refused_s <= drive_s  # held throughout
     assert "0.04 m" in line
+    rows, _ = contents(tmp_path / "held.rrd")
+    assert rows["/events/teleop/refused"] == 1 and rows["/events/teleop/collision"] == 0  # one spell, no contact
+    assert rows["/control/teleop/assist/refused"] == round(drive_s * 30) + 1
     free = hfnav("teleop", room, "--out", tmp_path / "free.csv", "--input", f"script:{script}")
     assert free.returncode == 0 and "stopped the chair" not in free.stdout
