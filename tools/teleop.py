@@ -210,7 +210,9 @@ def main(args) -> int:
                     sys.stderr.flush()
 
             if interactive:
-                sys.stderr.write("keys: w/up faster, s/down slower, a/left and d/right turn, space stop, q quit\n")
+                sys.stderr.write(
+                    "keys: w/up faster, s/down slower (below 0, back up), a/left d/right turn, space stop, q quit\n"
+                )
             result = None
             with RunLog(rrd_tmp, recording_name=f"teleop-{scenario.name}", live_url=live) as log:
                 log.log_map(problem.grid, problem.cspace)
