@@ -80,6 +80,9 @@ class TravelFitSettings:
         target at every other cell (every ``background_stride``-th row and column): where the
         demonstrations say nothing, a model should drive as the generic field does. 0 turns it off.
     background_stride : int
+    spec : TravelSpec
+        The features' radial bases and look-ahead lengths (chosen on the validation cases with
+        the rest: ``sim/transfer.py``'s ``SPEC_GRID``).
     power : float
         The exponent of eq. 3's ``(1 - cos)^p``. The paper's 3 stresses large errors when every
         cell has its own parameters; fitting a model, ``(1 - cos)^3 ~ angle^6 / 8`` is so flat
@@ -96,6 +99,7 @@ class TravelFitSettings:
     background: float = 0.1
     background_stride: int = 2
     power: float = 3.0
+    spec: TravelSpec = field(default_factory=TravelSpec)
     learn: LearnSettings = field(
         default_factory=lambda: LearnSettings(threshold=0.0, max_evaluations=300, stall_window=25, stall_rtol=1e-4)
     )
@@ -105,6 +109,8 @@ class TravelFitSettings:
             raise ValueError("l2, chiral_l2, cell_l2 and smooth must be >= 0")
         if not self.power >= 1:
             raise ValueError(f"power must be >= 1, got {self.power}")
+        if not isinstance(self.spec, TravelSpec):
+            raise ValueError(f"spec must be a TravelSpec, got {type(self.spec).__name__}")
 
 
 @dataclass
@@ -263,9 +269,10 @@ def fit_travel_model(
     settings: TravelFitSettings | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> TravelFit:
-    """Fit a :class:`TravelModel` on one or more scenes (any maps, goals and directions)."""
+    """Fit a :class:`TravelModel` on one or more scenes (any maps, goals and directions), on
+    the features of ``spec`` (default: the settings')."""
     settings = settings or TravelFitSettings()
-    objective = model_objective(scenes, spec=spec or TravelSpec(), settings=settings)
+    objective = model_objective(scenes, spec=spec or settings.spec, settings=settings)
     return _fit(objective, settings.learn, progress)
 
 
@@ -292,7 +299,7 @@ def cells_objective(
     if any(s.occupied.shape != shape or (s.occupied != scenes[0].occupied).any() for s in scenes):
         raise ValueError("a per-cell profile is learned on one grid: every scene must have the same occupancy")
     prepared = [_Scene(s, settings) for s in scenes]
-    part = _ModelPart(scenes, prepared, spec or TravelSpec(), settings)
+    part = _ModelPart(scenes, prepared, spec or settings.spec, settings)
     free = ~scenes[0].occupied
     cells = np.flatnonzero(free)
     where = np.full(free.size, -1)

@@ -39,7 +39,7 @@ from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TravelFitSettings
 
-__all__ = ["METHODS", "Case", "Pair", "bench_transfer", "evaluate_pair", "load_pairs"]
+__all__ = ["METHODS", "Case", "Pair", "bench_transfer", "choose_setting", "evaluate_pair", "fit_settings", "load_pairs"]
 
 PAIRS = Path(__file__).resolve().parent.parent / "scenarios" / "transfer" / "pairs.toml"
 METHODS = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis", "transfer_2demos")
@@ -143,7 +143,7 @@ def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
         elif method == "maxent_irl":
             t0 = time.perf_counter()
             scenes = [(train.cspace.occupied, train.goal, train.resolution_m, [d.xy_cell for d in demos])]
-            irl = fit_maxent_irl(scenes, spec=TravelSpec())
+            irl = fit_maxent_irl(scenes, spec=travel.spec)
             learned[method] = (irl.model, time.perf_counter() - t0)
     return learned
 
@@ -256,30 +256,74 @@ FEATURE_GRID = tuple(
     for l2, c in ((1e-4, 1e-2), (1e-3, 1e-2), (1e-4, 1e-1), (1e-3, 1e-1))
 )
 CELLS_GRID = tuple({"cell_l2": a, "smooth": b} for a in (1e-2, 1e-1, 1.0, 10.0) for b in (1e-2, 1e-1, 1.0, 10.0))
+# The features' bases (TravelSpec), swept after the fit's weights above, with those at the shipped
+# values: each variant changes one aspect of the default (the first).
+SPEC_VARIANTS = {
+    "6 centres to 2 m, turn over 1 m": {},
+    "turn over 0.5 m": {"turn_horizon_m": 0.5},
+    "turn over 2 m": {"turn_horizon_m": 2.0},
+    "8 narrower centres": {"centres_m": (0.0, 0.15, 0.3, 0.45, 0.65, 0.9, 1.3, 2.0), "width_m": 0.18},
+    "4 wider centres": {"centres_m": (0.0, 0.4, 1.0, 2.0), "width_m": 0.4},
+    "looking 4 m": {"max_distance_m": 4.0, "centres_m": (0.0, 0.2, 0.45, 0.8, 1.3, 2.0, 3.0)},
+    "goal centres from 0.3 m": {"goal_centres_m": (0.3, 0.8, 1.5, 3.0, 5.0)},
+}
+SPEC_GRID = tuple({"spec": name} for name in SPEC_VARIANTS)
 
 
-def select_hyperparameters(kind: str, grid=None, say=lambda s: None) -> dict:
-    """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
-    mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
-    without collision. ``kind`` is "features" (the transfer model, on the preferences' validation
-    cases) or "cells" (the per-cell profile, on its own validation pair)."""
+def fit_settings(cfg: dict):
+    """The fit and supervision settings of one grid setting: the shipped ones with ``cfg``'s
+    values (``radius_cell`` is the tube's, ``spec`` names one of ``SPEC_VARIANTS``)."""
     from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
 
+    fit = {k: v for k, v in cfg.items() if k not in ("radius_cell", "spec")}
+    if "spec" in cfg:
+        fit["spec"] = TravelSpec(**SPEC_VARIANTS[cfg["spec"]])
+    sup = replace(TRAVEL_SUPERVISION, radius_cell=cfg.get("radius_cell", TRAVEL_SUPERVISION.radius_cell))
+    return replace(TravelFitSettings(), **fit), sup
+
+
+def _shipped_value(key: str):
+    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
+
+    shipped = TravelFitSettings()
+    if key == "radius_cell":
+        return TRAVEL_SUPERVISION.radius_cell
+    if key == "spec":
+        return next((n for n, kw in SPEC_VARIANTS.items() if TravelSpec(**kw) == shipped.spec), "other")
+    return getattr(shipped, key)
+
+
+def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[dict, dict]:
+    """The best row (lowest ``mean_ratio`` among those with ``all_reached``) and the chosen one:
+    the ``shipped`` setting's row if it is admissible and within ``margin`` of the best's mean
+    ratio, else the best. ``ValueError`` if no row is admissible."""
+    admissible = [r for r in rows if r["all_reached"]]
+    if not admissible:
+        raise ValueError("no setting reached every validation goal without collision")
+    best = min(admissible, key=lambda r: r["mean_ratio"])
+    incumbent = next((r for r in admissible if r["settings"] == shipped), None)
+    keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
+    return best, incumbent if keep else best
+
+
+def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: float = 0.02) -> dict:
+    """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
+    mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
+    without collision; the shipped setting, if it is in the grid, is kept unless the best beats it
+    by more than ``margin`` of its mean ratio (a sweep's best among many settings on a few cases
+    beats the incumbent by small amounts by chance alone). ``kind`` is "features" (the transfer
+    model, on the preferences' validation cases; default grid ``FEATURE_GRID``, or ``SPEC_GRID``
+    for its bases) or "cells" (the per-cell profile, on its own validation pair)."""
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
     method = "transfer" if kind == "features" else "cells"
     pairs = [p for p in load_pairs() if (p.train_role != "train") == (kind == "cells")]
     rows = []
     for cfg in grid:
-        fit = {k: v for k, v in cfg.items() if k != "radius_cell"}
-        sup = replace(TRAVEL_SUPERVISION, radius_cell=cfg.get("radius_cell", TRAVEL_SUPERVISION.radius_cell))
+        travel, sup = fit_settings(cfg)
         cases: dict = {}
         for pair in pairs:
             for r in evaluate_pair(
-                pair,
-                methods=("generic", method),
-                splits=("validation",),
-                travel=replace(TravelFitSettings(), **fit),
-                supervision=sup,
+                pair, methods=("generic", method), splits=("validation",), travel=travel, supervision=sup
             ):
                 cases.setdefault((r["pair"], r["variant"]), {})[r["method"]] = r
         ratios = [c[method]["hausdorff_to_heldout_m"] / c["generic"]["hausdorff_to_heldout_m"] for c in cases.values()]
@@ -293,15 +337,15 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None) -> dict:
             }
         )
         say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}")
-    best = min((r for r in rows if r["all_reached"]), key=lambda r: r["mean_ratio"])
-    shipped = TravelFitSettings()
-    shipped_cfg = {
-        k: getattr(shipped, k) if k != "radius_cell" else TRAVEL_SUPERVISION.radius_cell for k in best["settings"]
-    }
+    shipped_cfg = {k: _shipped_value(k) for k in rows[0]["settings"]}
+    best, chosen = choose_setting(rows, shipped_cfg, margin=margin)
     return {
         "kind": kind,
         "rows": rows,
-        "selected": best["settings"],
+        "best": best["settings"],
+        "selected": chosen["settings"],
+        "selected_mean_ratio": chosen["mean_ratio"],
+        "margin": margin,
         "shipped": shipped_cfg,
-        "agrees": best["settings"] == shipped_cfg,
+        "agrees": chosen["settings"] == shipped_cfg,
     }

@@ -229,9 +229,14 @@ def transfer_markdown(result: dict) -> list[str]:
             )
     for sel in result.get("transfer_selection") or []:
         best = min(sel["rows"], key=lambda r: r["mean_ratio"] if r["all_reached"] else float("inf"))
-        lines += ["", f"**Hyperparameters of the {sel['kind']} model, chosen on validation cases only**: "
-                  f"{len(sel['rows'])} settings tried; the best, {sel['selected']}, has a mean ratio to the generic "
-                  f"field of {best['mean_ratio']:.3f}; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} that setting."]  # fmt: skip
+        what = "feature bases" if "spec" in sel["selected"] else "hyperparameters"
+        kept = sel.get("best", sel["selected"]) != sel["selected"]
+        lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
+                  f"{len(sel['rows'])} settings tried; the best, {best['settings']}, has a mean ratio to the generic "
+                  f"field of {best['mean_ratio']:.3f}"
+                  + (f"; the shipped {sel['selected']} ({sel['selected_mean_ratio']:.3f}) is within "
+                     f"{sel['margin']:.0%} of it and is kept" if kept else "")
+                  + f"; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} the selected setting."]  # fmt: skip
     safety = result.get("profile_safety") or []
     if safety:
         lines += ["", "**Learned profiles on random start and goal pairs** (per scene and profile)", ""]

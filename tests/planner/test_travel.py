@@ -181,3 +181,25 @@ def test_travel_frame_points_toward_the_goal():
     goal[3, 27] = True
     d = travel_frame(occ, goal)
     assert (d[0, 3, 2:26] > 0.99).all()
+
+
+def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
+    """The bases are a fit setting: both profile kinds are built on them, and a wrong type is refused."""
+    occ, goal = _room(rng)
+    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    sup = supervision_from_demos(
+        [demo], occ, goal, SupervisionSettings(mode="tube", radius_cell=2.0, pull=0.5), allow_blocked=True
+    )
+    scene = TravelScene(occ, goal, 0.1, sup)
+    spec = TravelSpec(centres_m=(0.0, 0.4, 1.0), width_m=0.4, turn_horizon_m=0.5)
+    settings = TravelFitSettings(spec=spec)
+    model = model_objective([scene], spec=settings.spec, settings=settings)
+    cells = cells_objective([scene], settings=settings)
+    default = cells_objective([scene], settings=TravelFitSettings())
+    assert model.n_params == 2 * spec.n_even + spec.n_odd
+    assert cells.n_params - default.n_params == (2 * spec.n_even + spec.n_odd) - (
+        2 * TravelSpec().n_even + TravelSpec().n_odd
+    )
+    assert cells.profile(np.zeros(cells.n_params)).model.spec == spec
+    with pytest.raises(ValueError, match="spec must be a TravelSpec"):
+        TravelFitSettings(spec={"centres_m": (0.0,)})

@@ -586,7 +586,7 @@ def test_a_negative_stop_threshold_is_refused(field):
         AssistSettings(**{field: -0.01})
 
 
-def _against_the_south_wall(problem, assistant, clear_m=0.05):
+def _against_the_south_wall(assistant, clear_m=0.05):
     """A pose alongside the room's south wall (yaw 0), its footprint just ``clear_m`` from it."""
     for y in np.arange(0.2, 1.5, 0.005):
         xy = np.array([5.0, y])
@@ -601,7 +601,7 @@ def test_a_command_the_check_stops_is_flagged_refused_and_no_other(one_goal, mod
     and the step says it refused. Driving on along the wall, a stop, or the same turn in the open
     are not refusals."""
     assistant = build_assistant(one_goal, AssistSettings(mode=mode))
-    xy = _against_the_south_wall(one_goal, assistant)
+    xy = _against_the_south_wall(assistant)
     now = assistant.footprint_clearance_m(xy, 0.0)
 
     def step(at, user, current=(0.0, 0.0)):

@@ -3,7 +3,7 @@
 import pytest
 
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.transfer import evaluate_pair, load_pairs
+from hfnav.sim.transfer import SPEC_VARIANTS, choose_setting, evaluate_pair, fit_settings, load_pairs
 
 PAIRS = {p.name: p for p in load_pairs()}
 PREFERENCES = ("keep_right", "wide_berth", "wall_following")
@@ -45,3 +45,37 @@ def test_the_new_model_keeps_the_preference_in_a_rotated_building(name):
     assert t["reached_goal"] and t["collisions"] == 0
     assert t["valid_fraction"] == 1.0
     assert t["hausdorff_to_heldout_m"] <= g["hausdorff_to_heldout_m"]
+
+
+def _row(settings, mean_ratio, ok=True):
+    return {"settings": settings, "mean_ratio": mean_ratio, "all_reached": ok}
+
+
+def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
+    shipped = {"a": 1}
+    rows = [_row({"a": 1}, 0.600), _row({"a": 2}, 0.590), _row({"a": 3}, 0.500, ok=False)]
+    best, chosen = choose_setting(rows, shipped, margin=0.02)
+    assert best["settings"] == {"a": 2} and chosen["settings"] == shipped  # 0.600 <= 1.02 * 0.590
+    best, chosen = choose_setting(rows, shipped, margin=0.01)
+    assert chosen["settings"] == {"a": 2}  # 0.600 > 1.01 * 0.590
+    # A shipped setting that failed a case, or is not in the grid, is never kept.
+    failed = [_row({"a": 1}, 0.590, ok=False), _row({"a": 2}, 0.600)]
+    assert choose_setting(failed, shipped, margin=0.5)[1]["settings"] == {"a": 2}
+    assert choose_setting(rows[1:], shipped, margin=0.5)[1]["settings"] == {"a": 2}
+    with pytest.raises(ValueError, match="no setting"):
+        choose_setting([_row({"a": 1}, 0.1, ok=False)], shipped, margin=0.02)
+
+
+def test_grid_settings_become_fit_settings_with_the_rest_shipped():
+    from hfnav.planner.travel import TravelSpec
+    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
+
+    shipped = TravelFitSettings()
+    for name, overrides in SPEC_VARIANTS.items():
+        travel, sup = fit_settings({"spec": name})
+        assert travel.spec == TravelSpec(**overrides) and sup == TRAVEL_SUPERVISION
+        assert (travel.l2, travel.chiral_l2, travel.smooth) == (shipped.l2, shipped.chiral_l2, shipped.smooth)
+    assert fit_settings({"spec": next(iter(SPEC_VARIANTS))})[0] == shipped  # the first variant is the default
+    travel, sup = fit_settings({"l2": 1e-3, "radius_cell": 2.0})
+    assert travel.l2 == 1e-3 and travel.spec == shipped.spec and sup.radius_cell == 2.0
+    assert len({TravelSpec(**kw) for kw in SPEC_VARIANTS.values()}) == len(SPEC_VARIANTS)

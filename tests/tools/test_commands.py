@@ -82,6 +82,29 @@ def test_bench_sections_draw_from_the_seed(monkeypatch):
     assert len({draws[0] for draws in seen.values()}) == len(bench.SECTIONS)  # each section its own stream
 
 
+def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
+    def row(settings, ratio):
+        return {"settings": settings, "mean_ratio": ratio, "ratios": [ratio], "all_reached": True}
+
+    kept = {"kind": "features", "rows": [row({"spec": "a"}, 0.604), row({"spec": "b"}, 0.601)],
+            "best": {"spec": "b"}, "selected": {"spec": "a"}, "selected_mean_ratio": 0.604, "margin": 0.02,
+            "shipped": {"spec": "a"}, "agrees": True}  # fmt: skip
+    rejected = {"kind": "cells", "rows": [row({"smooth": 10.0}, 0.511), row({"smooth": 0.01}, 0.372)],
+                "best": {"smooth": 0.01}, "selected": {"smooth": 0.01}, "selected_mean_ratio": 0.372,
+                "margin": 0.02, "shipped": {"smooth": 10.0}, "agrees": False}  # fmt: skip
+    text = "\n".join(bench.transfer_markdown({"transfer_selection": [kept, rejected]}))
+    assert "**The feature bases of the features model" in text
+    assert (
+        "the best, {'spec': 'b'}, has a mean ratio to the generic field of 0.601; the shipped {'spec': 'a'} "
+        "(0.604) is within 2% of it and is kept; the shipped defaults are the selected setting." in text
+    )
+    assert "**The hyperparameters of the cells model" in text
+    assert (
+        "the best, {'smooth': 0.01}, has a mean ratio to the generic field of 0.372; the shipped defaults are NOT"
+        in text
+    )
+
+
 GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
 BACK_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,7.5,2.5,3.14\n1,7.5,4.5,3.14\n2,4.5,4.5,3.14\n3,2.5,3.5,3.14\n4,2.5,1.5,3.14\n"
 
