@@ -257,7 +257,8 @@ FEATURE_GRID = tuple(
 )
 CELLS_GRID = tuple({"cell_l2": a, "smooth": b} for a in (1e-2, 1e-1, 1.0, 10.0) for b in (1e-2, 1e-1, 1.0, 10.0))
 # The features' bases (TravelSpec), swept after the fit's weights above, with those at the shipped
-# values: each variant changes one aspect of the default (the first).
+# values: each variant changes one aspect of the default (the first), the distance bases with the
+# width or the reach that goes with them.
 SPEC_VARIANTS = {
     "6 centres to 2 m, turn over 1 m": {},
     "turn over 0.5 m": {"turn_horizon_m": 0.5},
@@ -294,10 +295,10 @@ def _shipped_value(key: str):
 
 
 def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[dict, dict]:
-    """The best row (lowest ``mean_ratio`` among those with ``all_reached``) and the chosen one:
-    the ``shipped`` setting's row if it is admissible and within ``margin`` of the best's mean
-    ratio, else the best. ``ValueError`` if no row is admissible."""
-    admissible = [r for r in rows if r["all_reached"]]
+    """The best row (lowest finite ``mean_ratio`` among those with ``all_reached``) and the chosen
+    one: the ``shipped`` setting's row if it is admissible and its mean ratio is at most
+    ``1 + margin`` times the best's, else the best. ``ValueError`` if no row is admissible."""
+    admissible = [r for r in rows if r["all_reached"] and math.isfinite(r["mean_ratio"])]
     if not admissible:
         raise ValueError("no setting reached every validation goal without collision")
     best = min(admissible, key=lambda r: r["mean_ratio"])
@@ -309,12 +310,14 @@ def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[d
 def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: float = 0.02) -> dict:
     """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
     mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
-    without collision; the shipped setting, if it is in the grid, is kept unless the best beats it
-    by more than ``margin`` of its mean ratio (a sweep's best among many settings on a few cases
-    beats the incumbent by small amounts by chance alone). ``kind`` is "features" (the transfer
+    without collision; the shipped setting, if it is in the grid, is kept unless its mean ratio
+    exceeds the best's by more than ``margin`` (relative): a sweep's best among many settings on a
+    few cases beats the incumbent by small amounts by chance alone. ``kind`` is "features" (the transfer
     model, on the preferences' validation cases; default grid ``FEATURE_GRID``, or ``SPEC_GRID``
     for its bases) or "cells" (the per-cell profile, on its own validation pair)."""
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
+    if len({frozenset(cfg) for cfg in grid}) != 1:
+        raise ValueError("every setting of a grid must name the same hyperparameters")
     method = "transfer" if kind == "features" else "cells"
     pairs = [p for p in load_pairs() if (p.train_role != "train") == (kind == "cells")]
     rows = []

@@ -5,6 +5,7 @@ import pytest
 
 from hfnav.planner.demos import SupervisionSettings, supervision_from_demos
 from hfnav.planner.field import solve_field, weights
+from hfnav.planner.learn import LearnSettings
 from hfnav.planner.policy import descent_directions, validity
 from hfnav.planner.travel import (
     MAX_BACKWARD_DRIFT,
@@ -17,7 +18,13 @@ from hfnav.planner.travel import (
     drift_params_vjp,
     travel_frame,
 )
-from hfnav.planner.travel_fit import TravelFitSettings, TravelScene, cells_objective, model_objective
+from hfnav.planner.travel_fit import (
+    TravelFitSettings,
+    TravelScene,
+    cells_objective,
+    fit_travel_model,
+    model_objective,
+)
 from tests.conftest import central_differences, random_problem
 
 
@@ -201,5 +208,8 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
         2 * TravelSpec().n_even + TravelSpec().n_odd
     )
     assert cells.profile(np.zeros(cells.n_params)).model.spec == spec
+    few = LearnSettings(threshold=0.0, max_evaluations=2, stall_window=25, stall_rtol=1e-4)
+    fitted = fit_travel_model([scene], settings=TravelFitSettings(spec=spec, learn=few))
+    assert fitted.profile.spec == spec and fitted.profile.fwd.shape == (spec.n_even,)
     with pytest.raises(ValueError, match="spec must be a TravelSpec"):
         TravelFitSettings(spec={"centres_m": (0.0,)})

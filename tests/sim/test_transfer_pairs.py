@@ -64,6 +64,18 @@ def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
     assert choose_setting(rows[1:], shipped, margin=0.5)[1]["settings"] == {"a": 2}
     with pytest.raises(ValueError, match="no setting"):
         choose_setting([_row({"a": 1}, 0.1, ok=False)], shipped, margin=0.02)
+    # At the margin exactly it is kept; a NaN score is never admissible.
+    edge = [_row({"a": 1}, 0.75), _row({"a": 2}, 0.5)]
+    assert choose_setting(edge, shipped, margin=0.5)[1]["settings"] == shipped
+    nan = [_row({"a": 2}, float("nan")), _row({"a": 1}, 0.6)]
+    assert choose_setting(nan, shipped, margin=0.0)[0]["settings"] == shipped
+
+
+def test_the_shipped_bases_are_named_among_the_variants():
+    from hfnav.sim.transfer import _shipped_value
+
+    assert _shipped_value("spec") == next(iter(SPEC_VARIANTS))
+    assert _shipped_value("radius_cell") == 4.0 and _shipped_value("smooth") == 10.0
 
 
 def test_grid_settings_become_fit_settings_with_the_rest_shipped():

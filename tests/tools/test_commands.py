@@ -99,6 +99,8 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
         "(0.604) is within 2% of it and is kept; the shipped defaults are the selected setting." in text
     )
     assert "**The hyperparameters of the cells model" in text
+    old = {k: v for k, v in rejected.items() if k not in ("best", "margin", "selected_mean_ratio")}  # older JSON
+    assert "\n".join(bench.transfer_markdown({"transfer_selection": [old]})).strip() == text.split("\n\n")[-1].strip()
     assert (
         "the best, {'smooth': 0.01}, has a mean ratio to the generic field of 0.372; the shipped defaults are NOT"
         in text
