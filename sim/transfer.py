@@ -37,7 +37,7 @@ from hfnav.planner.maxent_irl import fit_maxent_irl, irl_path_xy_cell
 from hfnav.planner.policy import validity
 from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
-from hfnav.planner.travel_fit import TravelFitSettings
+from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
 
 __all__ = ["METHODS", "Case", "Pair", "bench_transfer", "choose_setting", "evaluate_pair", "fit_settings", "load_pairs"]
 
@@ -274,8 +274,6 @@ SPEC_GRID = tuple({"spec": name} for name in SPEC_VARIANTS)
 def fit_settings(cfg: dict):
     """The fit and supervision settings of one grid setting: the shipped ones with ``cfg``'s
     values (``radius_cell`` is the tube's, ``spec`` names one of ``SPEC_VARIANTS``)."""
-    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
-
     fit = {k: v for k, v in cfg.items() if k not in ("radius_cell", "spec")}
     if "spec" in cfg:
         fit["spec"] = TravelSpec(**SPEC_VARIANTS[cfg["spec"]])
@@ -284,8 +282,6 @@ def fit_settings(cfg: dict):
 
 
 def _shipped_value(key: str):
-    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
-
     shipped = TravelFitSettings()
     if key == "radius_cell":
         return TRAVEL_SUPERVISION.radius_cell
