@@ -221,7 +221,7 @@ def test_teleop_says_when_and_how_long_the_footprint_check_stopped_the_chair(tmp
     probe = tmp_path / "probe.toml"
     probe.write_text(ROOM.replace("GOALS", "[9.0, 3.0]"))
     problem = build_problem(load_scenario(probe))
-    xy = _against_the_south_wall(problem, build_assistant(problem, AssistSettings(mode="safety")))
+    xy = _against_the_south_wall(build_assistant(problem, AssistSettings(mode="safety")))
     room = tmp_path / "room.toml"  # a thin C-space, so that the start may lie this close
     room.write_text(
         ROOM.replace("GOALS", "[9.0, 3.0]")
