@@ -11,9 +11,12 @@ Goals are absorbing with value 0.
 
 * Soft value iteration: ``V(s) = log sum_a exp(r(s, a) + V(s'))``.
 * Policy: ``pi(a | s) = exp(r(s, a) + V(s') - V(s))``.
-* Learning maximises the demonstrations' log-likelihood; its gradient is the demonstrated
-  minus the expected feature counts (the forward pass of expected state visitations), with an
-  L2 penalty. L-BFGS on the exact gradient.
+* Learning maximises the demonstrations' log-likelihood, each of the path it takes from its
+  first cell to its last, ``-cost(path) + V(last) - V(first)`` (a drive stops within the goal
+  radius, so its last cell need not be a goal); the gradient is the demonstrated minus the
+  expected feature counts (the forward pass of expected state visitations, from the first cell
+  less those from the last), with an L2 penalty. L-BFGS on the exact gradient. A step between
+  cells that the moves do not join (a diagonal past a corner) takes the fewest moves that do.
 * Paths: greedy on ``r + V``, which strictly increases ``V`` and so always ends in a goal.
 """
 
@@ -104,6 +107,51 @@ class MaxEntGrid:
         self.next = np.stack(nxt)  # (8, n), -1 where the move is not allowed
         self.length_cells = np.array(length) / resolution_m
 
+    def path_segments(self, states: list[int], *, max_detour: int = 64) -> list[list[tuple[int, int]]]:
+        """The moves ``(action, state)`` of a path through ``states`` (state indices, each next to
+        the one before in the 8-neighbourhood), in segments. Where no move joins two of them (a
+        diagonal that would cut a corner), the fewest moves that do are put in, so that the
+        likelihood is of a path the MDP can take and no cost can be pushed onto a detour the
+        demonstration seems to skip; where none of at most ``max_detour`` moves joins them, the
+        path is split there (each segment's likelihood runs from its first state to its last)."""
+        segments: list[list[tuple[int, int]]] = [[]]
+        for a, b in zip(states[:-1], states[1:], strict=True):
+            if a == b:
+                continue
+            k = np.flatnonzero(self.next[:, a] == b)
+            if len(k):
+                segments[-1].append((int(k[0]), a))
+                continue
+            detour = self._detour(a, b, max_detour)
+            if detour is None:
+                segments.append([])
+            else:
+                segments[-1] += detour
+        return [seg for seg in segments if seg]
+
+    def _detour(self, a: int, b: int, depth: int) -> list[tuple[int, int]] | None:
+        """The fewest moves (at most ``depth``) from state ``a`` to state ``b``, breadth first."""
+        came: dict[int, tuple[int, int] | None] = {a: None}
+        frontier = [a]
+        for _ in range(depth):
+            reached = []
+            for s in frontier:
+                for k, t in enumerate(self.next[:, s]):
+                    if t >= 0 and int(t) not in came:
+                        came[int(t)] = (k, s)
+                        reached.append(int(t))
+            if b in came:
+                out = []
+                s = b
+                while (step := came[s]) is not None:
+                    out.append(step)
+                    s = step[1]
+                return out[::-1]
+            if not reached:
+                return None
+            frontier = reached
+        return None
+
     def costs(self, theta: np.ndarray) -> np.ndarray:
         """Cost (8, n) of each move: its length in cells times ``BASE + exp(theta . phi(next))``.
 
@@ -117,16 +165,20 @@ class MaxEntGrid:
         """d cost / d (theta . phi(next)) for each move: the exponential part only."""
         return np.where(self.next >= 0, cost - self.length_cells[:, None] * _BASE_COST, 0.0)
 
-    def soft_values(self, cost: np.ndarray, *, tol: float = 1e-8, max_iter: int | None = None) -> np.ndarray:
-        v = np.where(self.is_goal, 0.0, -1e6)
+    def soft_values(self, cost: np.ndarray, *, tol: float = 1e-10, max_iter: int | None = None) -> np.ndarray:
+        """Soft values (n,) by value iteration from below: every non-goal state starts at -inf, so
+        iterate ``k`` is the log-sum over the paths of at most ``k`` moves, rising to the fixed
+        point whatever the scale of the costs. Stops when every change is below ``tol`` relative
+        to the value (or after ``max_iter``, 20 times the grid's rows plus columns)."""
+        v = np.where(self.is_goal, 0.0, -np.inf)
         max_iter = max_iter or 20 * (self.shape[0] + self.shape[1])
         for _ in range(max_iter):
             q = -cost + v[np.maximum(self.next, 0)]
             new = np.where(self.is_goal, 0.0, logsumexp(q, axis=0))
-            if np.max(np.abs(new - v)) < tol:
-                v = new
-                break
+            done = np.isfinite(new).all() and np.all(np.abs(new - v) <= tol * (1.0 + np.abs(new)))
             v = new
+            if done:
+                break
         return v
 
     def policy(self, cost: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -137,10 +189,12 @@ class MaxEntGrid:
         pi[:, self.is_goal] = 0.0
         return pi
 
-    def visitation(self, pi: np.ndarray, start: int) -> np.ndarray:
-        """Expected visits (n,) of each state from ``start`` until a goal absorbs the walk.
+    def visitation(self, pi: np.ndarray, start: int, end: int | None = None) -> np.ndarray:
+        """Expected visits (n,) of each state from ``start`` until a goal absorbs the walk, less
+        the expected visits of a walk from ``end`` when given (both in one solve, by linearity:
+        what the gradient of ``V(start) - V(end)`` needs).
 
-        Exact: ``mu = (I - P^T)^-1 e_start`` with ``P`` the policy's transitions between
+        Exact: ``mu = (I - P^T)^-1 (e_start - e_end)`` with ``P`` the policy's transitions between
         non-goal states (every usable state reaches a goal, so ``I - P^T`` is invertible).
         """
         n = len(self.states)
@@ -149,6 +203,8 @@ class MaxEntGrid:
         p_t = sp.csc_matrix((pi[ok], (self.next[ok], src)), shape=(n, n))
         rhs = np.zeros(n)
         rhs[start] = 1.0
+        if end is not None and not self.is_goal[end]:
+            rhs[end] -= 1.0
         return spsolve((sp.identity(n, format="csc") - p_t).tocsc(), rhs)
 
     def greedy_path(self, cost: np.ndarray, v: np.ndarray, start: int) -> list[int]:
@@ -198,13 +254,9 @@ class MaxEntObjective:
             for demo in demos:
                 chain = cells_from_polyline(demo, grid.usable)
                 idx = [int(grid.index[i * occ.shape[1] + j]) for i, j in chain]
-                moves = []
-                for a, b in zip(idx[:-1], idx[1:], strict=True):
-                    k = np.flatnonzero(grid.next[:, a] == b)
-                    if len(k):
-                        moves.append((int(k[0]), a))
-                if moves:
-                    self.data.append((grid, idx[0], np.array(moves)))
+                for moves in grid.path_segments(idx):
+                    a, s = moves[-1]
+                    self.data.append((grid, moves[0][1], int(grid.next[a, s]), np.array(moves)))
         if not self.data:
             raise ValueError("no usable demonstration for MaxEnt IRL")
         self.evaluations = 0
@@ -212,17 +264,19 @@ class MaxEntObjective:
     def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
         self.evaluations += 1
         nll, grad = 0.5 * self.l2 * float(theta @ theta), self.l2 * theta.copy()
-        for grid, s0, moves in self.data:
+        for grid, s0, s_end, moves in self.data:
             cost = grid.costs(theta)
             v = grid.soft_values(cost)
             pi = grid.policy(cost, v)
             a, s = moves[:, 0], moves[:, 1]
-            nll -= float(np.sum(-cost[a, s])) - v[s0]
+            # log P(path from s0 to s_end) = -cost(path) + V(s_end) - V(s0); V is 0 at a goal,
+            # and a demonstration that stops within the goal radius ends short of the goal cells.
+            nll -= float(np.sum(-cost[a, s])) + v[s_end] - v[s0]
             # d(-cost)/dtheta = -cost * phi(next): demonstrated minus expected.
             nxt = grid.next[a, s]
             dcost = grid.cost_gradient_factor(cost)
             demo_grad = -(dcost[a, s][None, :] * grid.phi[:, nxt]).sum(axis=1)
-            mu = grid.visitation(pi, s0)
+            mu = grid.visitation(pi, s0, s_end)
             flow = pi * mu[None, :]
             flow[:, grid.is_goal] = 0.0
             w = flow * dcost

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.special import logsumexp
 
 from hfnav.planner.features import FeatureSpec
 from hfnav.planner.maxent_irl import MaxEntGrid, MaxEntObjective, fit_maxent_irl, irl_path_xy_cell
@@ -19,13 +20,15 @@ def _corridor(rows: int, cols: int, rng: np.random.Generator):
     return occ, goal
 
 
-@pytest.mark.parametrize("case", range(4))
+@pytest.mark.parametrize("case", range(6))
 def test_gradient_matches_finite_differences(case):
     rng = np.random.default_rng([20261213, case])
     rows, cols = int(rng.integers(9, 14)), int(rng.integers(14, 40))
     occ, goal = _corridor(rows, cols, rng)
     # A demonstration around the obstacle's top: long, so the walk takes many steps to absorb.
-    demo = np.array([[2.0, rows // 2], [cols // 2, rows - 2], [cols - 3, rows // 2]], float)
+    # Cases 4 and 5 stop two cells short of the goal, as a drive within the goal radius does.
+    end = cols - 3 - (2 if case >= 4 else 0)
+    demo = np.array([[2.0, rows // 2], [cols // 2, rows - 2], [end, rows // 2]], float)
     spec = FeatureSpec()
     objective = MaxEntObjective([(occ, goal, 0.1, [demo])], spec, l2=1e-2)
     theta = rng.normal(scale=0.3, size=spec.n_features)
@@ -58,3 +61,53 @@ def test_fitted_path_ends_in_the_goal():
     path = irl_path_xy_cell(fit.model, occ, goal, 0.1, (5, 2))
     end = path[-1].astype(int)
     assert goal[end[1], end[0]]
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_the_loss_is_the_policys_probability_of_the_demonstrated_moves(case):
+    """The negative log-likelihood is minus the log of the product of the policy's probabilities
+    of the demonstrated moves, for a drive that stops short of the goal and steps diagonally past
+    a corner; before, the stretch left out to the goal was counted too, and a fit made that
+    stretch as costly as it liked and drove the loss below zero."""
+    rng = np.random.default_rng([20261218, case])
+    rows, cols = int(rng.integers(9, 14)), int(rng.integers(16, 40))
+    occ, goal = _corridor(rows, cols, rng)
+    top = rows // 3 - 1  # just above the obstacle: the path turns round its upper end
+    demo = np.array([[2.0, rows // 2], [cols // 2 - 1, top], [cols // 2 + 1, top], [cols - 6, rows // 2]], float)
+    objective = MaxEntObjective([(occ, goal, 0.1, [demo])], FeatureSpec(), l2=0.0)
+    assert not objective.data[-1][0].is_goal[objective.data[-1][2]]  # stops short of the goal
+    for scale in (0.3, 1.0, 3.0):
+        theta = rng.normal(scale=scale, size=FeatureSpec().n_features)
+        nll, _ = objective(theta)
+        log_p = 0.0
+        for grid, _, _, moves in objective.data:
+            cost = grid.costs(theta)
+            q = -cost + grid.soft_values(cost)[np.maximum(grid.next, 0)]
+            log_pi = q - logsumexp(q, axis=0)  # the policy's log-probabilities, without underflow
+            log_p += float(np.sum(log_pi[moves[:, 0], moves[:, 1]]))
+        assert nll == pytest.approx(-log_p, rel=1e-8) and nll >= 0.0
+
+
+def test_a_fit_on_a_drive_that_stops_short_of_the_goal_keeps_a_probability_below_one():
+    rng = np.random.default_rng(3)
+    occ, goal = _corridor(11, 30, rng)
+    demo = np.array([[2.0, 5.0], [15.0, 9.0], [23.0, 5.0]])  # four cells short of the goal
+    fit = fit_maxent_irl([(occ, goal, 0.1, [demo])], max_evaluations=60)
+    assert (
+        0.0
+        <= fit.neg_log_likelihood
+        < MaxEntObjective([(occ, goal, 0.1, [demo])], FeatureSpec(), 1e-2)(np.zeros(FeatureSpec().n_features))[0]
+    )
+
+
+def test_a_step_past_a_corner_takes_the_moves_that_join_it():
+    occ = np.zeros((6, 6), bool)
+    occ[2, 3] = True  # a diagonal from (2, 2) to (3, 3) would cut its corner
+    goal = np.zeros_like(occ)
+    goal[4, 4] = True
+    grid = MaxEntGrid(occ, goal, 0.1, FeatureSpec())
+    a, b = int(grid.index[2 * 6 + 2]), int(grid.index[3 * 6 + 3])
+    (moves,) = grid.path_segments([a, b])
+    assert len(moves) == 2 and moves[0][1] == a  # round the corner: two orthogonal moves
+    k, s = moves[-1]
+    assert grid.next[k, s] == b and grid.next[moves[0][0], a] == moves[1][1]
