@@ -3,7 +3,9 @@
 An episode spawns the chair in a fresh :class:`sim.world.World` (so episodes are independent
 and reproducible), extracts the field's path from the chair's pose, and runs the tracker at
 the control rate over 240 Hz physics. It ends when the goal is reached (stopped within the
-goal radius), on a collision (contact with the static scene), when stuck, or at a timeout.
+goal radius of a path that ends in a goal cell), at the end of a path that does not (``path_end``:
+a field with a local minimum), on a collision (contact with the static scene), when stuck, or at
+a timeout.
 
 Control uses the ground-truth axle-midpoint pose (perfect localisation); wheel odometry is
 integrated beside it and recorded, so its drift can be reviewed.
@@ -106,6 +108,13 @@ def plan_path_xy_m(problem: PlanningProblem, hfield: HarmonicField, xy_m, direct
     return path
 
 
+def _ends_in_goal(problem: PlanningProblem, xy_m: np.ndarray) -> bool:
+    """Whether world point ``xy_m`` lies in a goal cell of the problem's C-space."""
+    i, j = problem.cspace.xy_m_to_ij(np.asarray(xy_m, float))
+    rows, cols = problem.goal.shape
+    return bool(0 <= i < rows and 0 <= j < cols and problem.goal[i, j])
+
+
 def run_episode(
     problem: PlanningProblem,
     hfield: HarmonicField,
@@ -175,7 +184,9 @@ def run_episode(
             for k, v in zip(TRACE_KEYS, row, strict=True):
                 trace[k].append(float(v))
             if tracker.stopped and abs(st.v_mps) < 0.02 and abs(st.omega_radps) < 0.05:
-                reason = "goal"
+                # The goal only where the path it stopped at the end of ends in a goal cell: a field
+                # with a local minimum (one not complete) gives a path that ends short of it.
+                reason = "goal" if _ends_in_goal(problem, tracker.goal_xy_m) else "path_end"
                 break
             touching = loop.touching()
             if touching:

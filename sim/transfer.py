@@ -303,6 +303,12 @@ def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[d
     return best, incumbent if keep else best
 
 
+def _distance(row: dict) -> float:
+    """A row's Hausdorff distance; infinite for a drive that never left its start (no path)."""
+    d = row["hausdorff_to_heldout_m"]
+    return float("inf") if d is None else float(d)
+
+
 def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: float = 0.02) -> dict:
     """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
     mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
@@ -325,7 +331,7 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
                 pair, methods=("generic", method), splits=("validation",), travel=travel, supervision=sup
             ):
                 cases.setdefault((r["pair"], r["variant"]), {})[r["method"]] = r
-        ratios = [c[method]["hausdorff_to_heldout_m"] / c["generic"]["hausdorff_to_heldout_m"] for c in cases.values()]
+        ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]
         ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
         rows.append(
             {

@@ -194,7 +194,8 @@ def _cell(rows: list[dict], method: str) -> str:
     if r is None:
         return ""
     mark = "" if r["reached_goal"] and r["collisions"] == 0 else " (failed)"
-    return f"{r['hausdorff_to_heldout_m']:.3f}{mark}"
+    d = r["hausdorff_to_heldout_m"]
+    return ("did not move" if d is None else f"{d:.3f}") + mark  # None: a path that ends at its start
 
 
 def transfer_markdown(result: dict) -> list[str]:

@@ -93,3 +93,21 @@ def test_random_starts_come_from_the_seed_and_leave_room_to_turn():
         ij = tuple(problem.grid.xy_m_to_ij(xy))
         assert problem.reachable[ij] and clearance[ij] >= room and -np.pi <= yaw <= np.pi
         assert problem.distance_to_goal_m(xy) >= 1.0
+
+
+def test_a_path_that_ends_short_of_the_goal_is_not_counted_as_reaching_it():
+    """A field with a local minimum gives a path that ends in a free cell: the chair stops at its
+    end, which is not the goal (it was counted as the goal before)."""
+    problem = _problem("gallery")
+    field = solve_field(problem.cspace.occupied, problem.goal)
+    start = np.array([2.0, 3.0])
+
+    def to_a_dead_end(xy):  # a path that stops a metre and a half on, in free space
+        return np.array([xy, [3.5, 3.0]])
+
+    ep = run_episode(problem, field, label="g", start_xy_m=start, start_yaw_rad=0.0, planner=to_a_dead_end)
+    assert ep.end_reason == "path_end" and not ep.reached_goal and ep.collisions == 0
+    assert np.hypot(*(ep.xy_m[-1] - [3.5, 3.0])) <= problem.scenario.task.goal_radius_m + 0.05
+    # The same chair on the field's own path does reach the goal.
+    ok = run_episode(problem, field, label="g", start_xy_m=start, start_yaw_rad=0.0)
+    assert ok.end_reason == "goal" and ok.reached_goal

@@ -82,6 +82,23 @@ def test_bench_sections_draw_from_the_seed(monkeypatch):
     assert len({draws[0] for draws in seen.values()}) == len(bench.SECTIONS)  # each section its own stream
 
 
+def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
+    def row(method, d, reached=True):
+        return {"pair": "p", "variant": "reverse", "split": "test", "method": method, "reached_goal": reached,
+                "collisions": 0, "hausdorff_to_heldout_m": d, "min_clearance_m": 0.2, "demo_min_clearance_m": 0.1}  # fmt: skip
+
+    rows = [
+        row("generic", 0.5),
+        row("transfer", 0.25),
+        row("cells", 0.4, reached=False),
+        row("cells_axis", None, False),
+    ]
+    table = [line for line in bench.transfer_markdown({"transfer": rows}) if line.startswith("| p |")]
+    assert table == [
+        "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.20 (0.10) |"
+    ]
+
+
 def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     def row(settings, ratio):
         return {"settings": settings, "mean_ratio": ratio, "ratios": [ratio], "all_reached": True}
