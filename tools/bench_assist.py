@@ -5,7 +5,7 @@ random), under every condition of :mod:`hfnav.sim.assist_eval`; ``blend-learned`
 per-cell profile learned from the scene's demonstration (ward_keep_right's is a held-out one
 of the transfer tests, learned from here as the user's own). Cells run on two worker processes
 (``spawn``), each cell's drivers seeded from the section's generator. ``--quick``: the gallery,
-tremor at severity 1, one start (the scenario's own).
+tremor at severity 1, one start (the scenario's own), and the tick timing from one drive, not three.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def bench_assist(quick: bool, rng: np.random.Generator, say, *, starts: int = ST
     finally:
         if not quick:
             pool.terminate()
-    timing = tick_timing()
+    timing = tick_timing(repeats=1 if quick else 3)
     say(f"  assisted teleop: {timing['ms_per_tick_median']:.1f} ms per 30 Hz tick (blend on the learned profile)")
     return {"episodes": rows, "summary": summaries(rows), "tick_timing": timing}
 

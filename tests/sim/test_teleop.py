@@ -1,3 +1,4 @@
+import json
 import os
 import pty
 import select
@@ -9,11 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from hfnav.planner.field import solve_field
 from hfnav.sim.demo_csv import DemoCsvError, read_demo_csv
-from hfnav.sim.episode import run_episode
-from hfnav.sim.learning import learn_profile, load_demos
-from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.sim.teleop import KeyLatch, ScriptError, parse_script
 from tests.conftest import ROOT, SCENARIOS
@@ -166,7 +163,8 @@ def test_existing_recording_is_not_overwritten(tmp_path):
 
 @pytest.mark.slow
 def test_script_demo_feeds_learn_and_run(tmp_path):
-    """Script input -> recorded CSV -> learn -> the learned chair reproduces it within 0.25 m."""
+    """Script input -> recorded CSV -> ``hfnav run`` learns from it -> the learned chair, from the
+    scenario's start, reproduces the recording within 0.25 m without a collision."""
     script = tmp_path / "s.script"
     # Wall-following as a user would script it (the shipped gallery demo's commands).
     script.write_text((SCENARIOS / "demos" / "gallery_wall_follow.script").read_text())
@@ -180,23 +178,19 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     text = (SCENARIOS / "gallery.toml").read_text().replace('file = "demos/gallery_wall_follow.csv"', f'file = "{csv}"')
     scen = tmp_path / "g.toml"
     scen.write_text(text)
-    problem = build_problem(load_scenario(scen))
-    demos = load_demos(problem)
-    profile = learn_profile([(problem, demos)], "cells").profile
-    params = profile.params_for(problem.cspace, problem.goal)
-    rec = demos[0].recording
-    ep = run_episode(
-        problem, solve_field(problem.cspace.occupied, problem.goal, params), label="learned",
-        start_xy_m=rec.xy_m[0], start_yaw_rad=float(rec.yaw_rad[0]), demo_xy_m=rec.xy_m,
-    )  # fmt: skip
-    assert ep.reached_goal and ep.collisions == 0
-    assert ep.hausdorff_to_demo_m <= 0.25
-    # And through the commands: run with that scenario exits 0 and reports the same bound.
+    rec = read_demo_csv(csv)
+    assert rec.xy_m[0] == pytest.approx(load_scenario(scen).task.start_xy_m, abs=0.02)
+    out = tmp_path / "runs"
     proc = subprocess.run(
-        [sys.executable, "-m", "hfnav.tools.cli", "run", str(scen), "--out", str(tmp_path / "runs")],
+        [sys.executable, "-m", "hfnav.tools.cli", "run", str(scen), "--out", str(out)],
         cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads((out / "gallery.json").read_text())
+    assert report["learn"] and report["scenario_file"] == str(scen)
+    learned = {e["field"]: e for e in report["episodes"]}["learned"]
+    assert learned["reached_goal"] and learned["collisions"] == 0
+    assert learned["hausdorff_to_demo_m"] <= 0.25
 
 
 def test_demo_csv_validation(tmp_path):
