@@ -16,13 +16,15 @@ Goals are absorbing with value 0.
   radius, so its last cell need not be a goal); the gradient is the demonstrated minus the
   expected feature counts (the forward pass of expected state visitations, from the first cell
   less those from the last), with an L2 penalty. L-BFGS on the exact gradient. A step between
-  cells that the moves do not join (a diagonal past a corner) takes the fewest moves that do.
+  cells that the moves do not join (a diagonal past a corner) takes the two moves round it, or
+  splits the path where there are none; a path ends at its first goal cell.
 * Paths: greedy on ``r + V``, which strictly increases ``V`` and so always ends in a goal.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,15 +109,18 @@ class MaxEntGrid:
         self.next = np.stack(nxt)  # (8, n), -1 where the move is not allowed
         self.length_cells = np.array(length) / resolution_m
 
-    def path_segments(self, states: list[int], *, max_detour: int = 64) -> list[list[tuple[int, int]]]:
+    def path_segments(self, states: list[int], *, max_detour: int = 2) -> list[list[tuple[int, int]]]:
         """The moves ``(action, state)`` of a path through ``states`` (state indices, each next to
-        the one before in the 8-neighbourhood), in segments. Where no move joins two of them (a
-        diagonal that would cut a corner), the fewest moves that do are put in, so that the
+        the one before in the 8-neighbourhood), in segments, up to its first goal state (the
+        goals absorb). Where no move joins two of them (a diagonal that would cut a corner), the
+        fewest moves that do, at most ``max_detour`` and not through a goal, are put in, so that the
         likelihood is of a path the MDP can take and no cost can be pushed onto a detour the
-        demonstration seems to skip; where none of at most ``max_detour`` moves joins them, the
-        path is split there (each segment's likelihood runs from its first state to its last)."""
+        demonstration seems to skip; where none does (a squeeze between two obstacles), the path is
+        split there, and each segment's likelihood runs from its first state to its last."""
         segments: list[list[tuple[int, int]]] = [[]]
         for a, b in zip(states[:-1], states[1:], strict=True):
+            if self.is_goal[a]:
+                break
             if a == b:
                 continue
             k = np.flatnonzero(self.next[:, a] == b)
@@ -130,7 +135,8 @@ class MaxEntGrid:
         return [seg for seg in segments if seg]
 
     def _detour(self, a: int, b: int, depth: int) -> list[tuple[int, int]] | None:
-        """The fewest moves (at most ``depth``) from state ``a`` to state ``b``, breadth first."""
+        """The fewest moves (at most ``depth``) from state ``a`` to state ``b``, breadth first,
+        passing through no goal on the way."""
         came: dict[int, tuple[int, int] | None] = {a: None}
         frontier = [a]
         for _ in range(depth):
@@ -139,7 +145,8 @@ class MaxEntGrid:
                 for k, t in enumerate(self.next[:, s]):
                     if t >= 0 and int(t) not in came:
                         came[int(t)] = (k, s)
-                        reached.append(int(t))
+                        if not self.is_goal[t]:
+                            reached.append(int(t))
             if b in came:
                 out = []
                 s = b
@@ -147,8 +154,6 @@ class MaxEntGrid:
                     out.append(step)
                     s = step[1]
                 return out[::-1]
-            if not reached:
-                return None
             frontier = reached
         return None
 
@@ -169,16 +174,20 @@ class MaxEntGrid:
         """Soft values (n,) by value iteration from below: every non-goal state starts at -inf, so
         iterate ``k`` is the log-sum over the paths of at most ``k`` moves, rising to the fixed
         point whatever the scale of the costs. Stops when every change is below ``tol`` relative
-        to the value (or after ``max_iter``, 20 times the grid's rows plus columns)."""
+        to the value, or warns after ``max_iter`` (by default the number of states, after which
+        every state has a path, plus 20 times the grid's rows and columns)."""
         v = np.where(self.is_goal, 0.0, -np.inf)
-        max_iter = max_iter or 20 * (self.shape[0] + self.shape[1])
+        max_iter = max_iter or len(self.states) + 20 * (self.shape[0] + self.shape[1])
         for _ in range(max_iter):
             q = -cost + v[np.maximum(self.next, 0)]
             new = np.where(self.is_goal, 0.0, logsumexp(q, axis=0))
             done = np.isfinite(new).all() and np.all(np.abs(new - v) <= tol * (1.0 + np.abs(new)))
             v = new
             if done:
-                break
+                return v
+        warnings.warn(
+            f"soft value iteration stopped unconverged after {max_iter} iterations", RuntimeWarning, stacklevel=2
+        )
         return v
 
     def policy(self, cost: np.ndarray, v: np.ndarray) -> np.ndarray:

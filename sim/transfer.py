@@ -331,6 +331,8 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
                 pair, methods=("generic", method), splits=("validation",), travel=travel, supervision=sup
             ):
                 cases.setdefault((r["pair"], r["variant"]), {})[r["method"]] = r
+        if any(c["generic"]["hausdorff_to_heldout_m"] is None for c in cases.values()):
+            raise ValueError("a validation case's generic drive did not move: nothing to compare with")
         ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]
         ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
         rows.append(

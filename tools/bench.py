@@ -223,7 +223,8 @@ def transfer_markdown(result: dict) -> list[str]:
         for (pair, variant), rs in cases.items():
             g = next(r for r in rs if r["method"] == "generic")
             t = next((r for r in rs if r["method"] == "transfer"), None)
-            ratio = "" if t is None else f"{t['hausdorff_to_heldout_m'] / g['hausdorff_to_heldout_m']:.2f}"
+            dt, dg = (None, None) if t is None else (t["hausdorff_to_heldout_m"], g["hausdorff_to_heldout_m"])
+            ratio = "" if dt is None or not dg else f"{dt / dg:.2f}"
             clear = "" if t is None else f"{t['min_clearance_m']:.2f} ({t['demo_min_clearance_m']:.2f})"
             lines.append(
                 f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"

@@ -66,9 +66,9 @@ def test_fitted_path_ends_in_the_goal():
 @pytest.mark.parametrize("case", range(8))
 def test_the_loss_is_the_policys_probability_of_the_demonstrated_moves(case):
     """The negative log-likelihood is minus the log of the product of the policy's probabilities
-    of the demonstrated moves, for a drive that stops short of the goal and steps diagonally past
-    a corner; before, the stretch left out to the goal was counted too, and a fit made that
-    stretch as costly as it liked and drove the loss below zero."""
+    of the demonstrated moves, for a drive that stops short of the goal and turns round the
+    obstacle's upper end (over random cells); before, the stretch left out to the goal was not
+    counted, and a fit made it as costly as it liked and drove the loss below zero."""
     rng = np.random.default_rng([20261218, case])
     rows, cols = int(rng.integers(9, 14)), int(rng.integers(16, 40))
     occ, goal = _corridor(rows, cols, rng)
@@ -111,3 +111,36 @@ def test_a_step_past_a_corner_takes_the_moves_that_join_it():
     assert len(moves) == 2 and moves[0][1] == a  # round the corner: two orthogonal moves
     k, s = moves[-1]
     assert grid.next[k, s] == b and grid.next[moves[0][0], a] == moves[1][1]
+
+
+def test_a_squeeze_between_two_obstacles_splits_the_path_and_each_part_counts():
+    """A diagonal step between two blocked cells has no two-move way round: the path is split
+    there, each part is scored from its first cell to its last, and the gradient stays exact."""
+    occ = np.zeros((7, 9), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    occ[3, 4] = occ[2, 5] = True  # the step (2, 4) -> (3, 5) squeezes between them
+    goal = np.zeros_like(occ)
+    goal[5, 7] = True
+    demo = np.array([[1.0, 1.0], [4.0, 2.0], [5.0, 3.0], [6.0, 4.0]])  # (x, y) = (col, row)
+    objective = MaxEntObjective([(occ, goal, 0.1, [demo])], FeatureSpec(), l2=1e-2)
+    assert len(objective.data) == 2
+    (g1, first1, last1, m1), (g2, first2, last2, m2) = objective.data
+    assert g1.states[last1] == 2 * 9 + 4 and g2.states[first2] == 3 * 9 + 5
+    theta = np.random.default_rng(4).normal(scale=0.3, size=FeatureSpec().n_features)
+    _, grad = objective(theta)
+    eps = 1e-6
+    fd = np.array(
+        [(objective(theta + eps * e)[0] - objective(theta - eps * e)[0]) / (2 * eps) for e in np.eye(len(theta))]
+    )
+    assert np.max(np.abs(fd - grad)) <= 1e-6 * np.max(np.abs(fd))
+
+
+def test_a_demonstration_is_scored_only_up_to_its_first_goal_cell():
+    occ = np.zeros((5, 8), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    goal = np.zeros_like(occ)
+    goal[2, 4] = True
+    grid = MaxEntGrid(occ, goal, 0.1, FeatureSpec())
+    row = [int(grid.index[2 * 8 + j]) for j in range(1, 7)]  # along row 2, through the goal and on
+    (moves,) = grid.path_segments(row)
+    assert len(moves) == 3 and grid.is_goal[grid.next[moves[-1][0], moves[-1][1]]]

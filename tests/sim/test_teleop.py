@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from hfnav.sim.demo_csv import DemoCsvError, read_demo_csv
-from hfnav.sim.scenario import load_scenario
 from hfnav.sim.teleop import KeyLatch, ScriptError, parse_script
 from tests.conftest import ROOT, SCENARIOS
 
@@ -164,7 +163,7 @@ def test_existing_recording_is_not_overwritten(tmp_path):
 @pytest.mark.slow
 def test_script_demo_feeds_learn_and_run(tmp_path):
     """Script input -> recorded CSV -> ``hfnav run`` learns from it -> the learned chair, from the
-    scenario's start, reproduces the recording within 0.25 m without a collision."""
+    recording's start, reproduces it within 0.25 m without a collision."""
     script = tmp_path / "s.script"
     # Wall-following as a user would script it (the shipped gallery demo's commands).
     script.write_text((SCENARIOS / "demos" / "gallery_wall_follow.script").read_text())
@@ -178,8 +177,6 @@ def test_script_demo_feeds_learn_and_run(tmp_path):
     text = (SCENARIOS / "gallery.toml").read_text().replace('file = "demos/gallery_wall_follow.csv"', f'file = "{csv}"')
     scen = tmp_path / "g.toml"
     scen.write_text(text)
-    rec = read_demo_csv(csv)
-    assert rec.xy_m[0] == pytest.approx(load_scenario(scen).task.start_xy_m, abs=0.02)
     out = tmp_path / "runs"
     proc = subprocess.run(
         [sys.executable, "-m", "hfnav.tools.cli", "run", str(scen), "--out", str(out)],

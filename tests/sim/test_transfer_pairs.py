@@ -34,12 +34,12 @@ def test_validation_cases_are_disjoint_from_test_cases():
     assert not any(load_scenario(f).scene in test_scenes for f in validation)
 
 
-def test_the_per_cell_profile_is_validated_on_return_trips_of_two_preferences():
+def test_the_per_cell_profile_is_validated_on_return_trips_in_two_buildings():
     """The per-cell hyperparameters are chosen on validation buildings driven back: learned from
     one held-out drive, scored on a held-out drive of the same building from the other end."""
     cells = [p for p in PAIRS.values() if p.train_role != "train"]
     assert len(cells) >= 2
-    starts = set()
+    starts = []
     for pair in cells:
         train = load_scenario(pair.train)
         assert pair.train_role == "heldout" and train.heldout_demos and not train.train_demos
@@ -47,8 +47,8 @@ def test_the_per_cell_profile_is_validated_on_return_trips_of_two_preferences():
             back = load_scenario(case.scenario)
             assert case.split == "validation" and back.scene == train.scene and back.heldout_demos
             assert back.task.goal_xy_m != train.task.goal_xy_m  # another goal: the way back
-        starts.add(pair.train)
-    assert len(starts) == len(cells)  # each in its own building
+        starts.append(train.scene)
+    assert all(a != b for i, a in enumerate(starts) for b in starts[i + 1 :])  # each in its own building
 
 
 @pytest.mark.slow

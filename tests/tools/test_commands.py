@@ -97,6 +97,9 @@ def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
     assert table == [
         "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.20 (0.10) |"
     ]
+    still = [row("generic", 0.5), row("transfer", None, False)]  # no ratio for a drive that never moved
+    table = [line for line in bench.transfer_markdown({"transfer": still}) if line.startswith("| p |")]
+    assert table == ["| p | reverse | 0.500 | did not move (failed) |  |  |  |  |  |  | 0.20 (0.10) |"]
 
 
 def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
