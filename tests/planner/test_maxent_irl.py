@@ -20,6 +20,14 @@ def _corridor(rows: int, cols: int, rng: np.random.Generator):
     return occ, goal
 
 
+def _assert_gradient_matches_finite_differences(objective, theta: np.ndarray, eps: float = 1e-6) -> None:
+    _, grad = objective(theta)
+    fd = np.array(
+        [(objective(theta + eps * e)[0] - objective(theta - eps * e)[0]) / (2 * eps) for e in np.eye(len(theta))]
+    )
+    assert np.max(np.abs(fd - grad)) <= 1e-6 * np.max(np.abs(fd))
+
+
 @pytest.mark.parametrize("case", range(6))
 def test_gradient_matches_finite_differences(case):
     rng = np.random.default_rng([20261213, case])
@@ -32,12 +40,7 @@ def test_gradient_matches_finite_differences(case):
     spec = FeatureSpec()
     objective = MaxEntObjective([(occ, goal, 0.1, [demo])], spec, l2=1e-2)
     theta = rng.normal(scale=0.3, size=spec.n_features)
-    _, grad = objective(theta)
-    eps = 1e-6
-    fd = np.array(
-        [(objective(theta + eps * e)[0] - objective(theta - eps * e)[0]) / (2 * eps) for e in np.eye(len(theta))]
-    )
-    assert np.max(np.abs(fd - grad)) <= 1e-6 * np.max(np.abs(fd))
+    _assert_gradient_matches_finite_differences(objective, theta)
 
 
 def test_visitation_counts_every_step_until_absorption():
@@ -124,15 +127,10 @@ def test_a_squeeze_between_two_obstacles_splits_the_path_and_each_part_counts():
     demo = np.array([[1.0, 1.0], [4.0, 2.0], [5.0, 3.0], [6.0, 4.0]])  # (x, y) = (col, row)
     objective = MaxEntObjective([(occ, goal, 0.1, [demo])], FeatureSpec(), l2=1e-2)
     assert len(objective.data) == 2
-    (g1, first1, last1, m1), (g2, first2, last2, m2) = objective.data
+    (g1, _, last1, _), (g2, first2, _, _) = objective.data
     assert g1.states[last1] == 2 * 9 + 4 and g2.states[first2] == 3 * 9 + 5
     theta = np.random.default_rng(4).normal(scale=0.3, size=FeatureSpec().n_features)
-    _, grad = objective(theta)
-    eps = 1e-6
-    fd = np.array(
-        [(objective(theta + eps * e)[0] - objective(theta - eps * e)[0]) / (2 * eps) for e in np.eye(len(theta))]
-    )
-    assert np.max(np.abs(fd - grad)) <= 1e-6 * np.max(np.abs(fd))
+    _assert_gradient_matches_finite_differences(objective, theta)
 
 
 def test_a_demonstration_is_scored_only_up_to_its_first_goal_cell():
