@@ -141,16 +141,19 @@ def markdown(result: dict) -> list[str]:
         for cond in conditions:
             rows = [s for s in summary if (s["user"], s["severity"], s["condition"]) == (user, severity, cond)]
             n = sum(r["episodes"] for r in rows)
-            success = sum(r["success_rate"] * r["episodes"] for r in rows) / n if n else float("nan")
+            # Counted in whole episodes, so that a rate exactly at a threshold is not tipped by rounding.
+            wins = sum(round(r["success_rate"] * r["episodes"]) for r in rows)
+            success = wins / n if n else float("nan")
             times = [r["median_time_ratio_to_ideal"] for r in rows if r["median_time_ratio_to_ideal"] is not None]
             time_ratio = float(np.median(times)) if times else None
-            scores[cond] = (success, time_ratio)
+            scores[cond] = (wins, n, time_ratio)
             cells.append(f"{success:.0%}, {time_ratio:.2f}x" if time_ratio is not None else f"{success:.0%}")
-        success, time_ratio = scores["blend-learned"]
-        if scores["unassisted"][0] > 0.7:
+        wins, n, time_ratio = scores["blend-learned"]
+        unassisted_wins, unassisted_n, _ = scores["unassisted"]
+        if 10 * (unassisted_n - unassisted_wins) < 3 * unassisted_n:  # the target is where 30% or more fail
             target = "n/a"
         else:
-            target = "met" if success >= 0.95 and time_ratio is not None and time_ratio <= 1.3 else "missed"
+            target = "met" if 100 * wins >= 95 * n and time_ratio is not None and time_ratio <= 1.3 else "missed"
         lines.append(f"| {user} | {severity:g} | " + " | ".join(cells) + f" | {target} |")
     ideal = [s for s in section["summary"] if s["user"] == "ideal" and s["condition"] != "ideal"]
     if ideal:

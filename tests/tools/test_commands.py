@@ -187,6 +187,32 @@ def test_an_assisted_recording_is_refused_as_a_demonstration_unless_accepted(tmp
     assert hfnav("learn", tmp_path / "tiny.toml", "--out", tmp_path / "q.npz").returncode == 0
 
 
+@pytest.mark.parametrize(("unassisted_wins", "target"), [((0, 8, 20), "met"), ((0, 9, 20), "n/a"), ((0, 7, 20), "met")])
+def test_the_shared_control_target_applies_from_exactly_30_percent_failing(unassisted_wins, target):
+    """The table's target column counts whole episodes: 28 of 40 unassisted successes (30% failing)
+    is a target row, even where the per-scene rates, rounded to 4 places, average to just over 0.7."""
+    from hfnav.tools.bench_assist import markdown
+
+    episodes = (7, 13, 20)
+    summary = []
+    for k, n in enumerate(episodes):
+        for cond, wins in (
+            ("unassisted", unassisted_wins[k]),
+            ("safety", n),
+            ("blend-generic", n),
+            ("blend-learned", n),
+        ):
+            summary.append({"scene": f"s{k}", "user": "delay", "severity": 1.0, "condition": cond, "episodes": n,
+                            "success_rate": round(wins / n, 4), "median_time_ratio_to_ideal": 1.1})  # fmt: skip
+    rows = [{"scene": "s0", "start": 19, "user": "delay", "condition": "unassisted", "hausdorff_to_demo_m": None}]
+    table = [
+        line for line in markdown({"assist": {"episodes": rows, "summary": summary}}) if line.startswith("| delay")
+    ]
+    assert table == [
+        f"| delay | 1 | {sum(unassisted_wins) / 40:.0%}, 1.10x | 100%, 1.10x | 100%, 1.10x | 100%, 1.10x | {target} |"
+    ]
+
+
 @pytest.mark.slow
 def test_assist_eval_drives_every_condition_and_writes_its_summary(tmp_path):
     out = tmp_path / "e.json"
