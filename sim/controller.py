@@ -60,6 +60,10 @@ class ControllerSettings:
     check_horizon_s: float = 1.2
     footprint_margin_m: float = 0.04
     comfort_margin_m: float = 0.10
+    # Opt-in (measured in the README's Known limitations, not yet the default): more footprint
+    # samples per rollout, and the comfort margin first whenever asked to drive on.
+    rollout_samples: int = 6
+    comfort_first: bool = False
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.control_rate_hz <= 50.0:
@@ -71,6 +75,8 @@ class ControllerSettings:
             raise ValueError("need 0 <= full_speed_heading_rad < stop_heading_rad")
         if not 0 <= self.min_speed_fraction <= 1:
             raise ValueError("min_speed_fraction must be in [0, 1]")
+        if not 2 <= self.rollout_samples <= 100:
+            raise ValueError(f"rollout_samples must be in [2, 100], got {self.rollout_samples}")
 
 
 def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
@@ -181,8 +187,12 @@ def checked_command(
     acceleration limits, keeps the margins; ``(0, 0)`` if none does.
 
     ``now_m`` is the footprint's clearance at this pose. ``comfort_margin_m`` (default: the
-    settings') is kept while driving where some command can, else ``footprint_margin_m``;
-    ``reverse`` allows backing off slowly out of a tight corner.
+    settings') is kept where some command can, else ``footprint_margin_m``; a slow command (under
+    0.1 m/s: a turn in place) needs only the hard margin, and by default the cheapest command of
+    either kind wins. With ``settings.comfort_first``, where the requested ``v`` is 0.1 m/s or
+    more, the cheapest command keeping the comfort margin (a reverse not asked for excluded) wins
+    over any slow one keeping only the hard margin, so every candidate is rolled out before that
+    fallback. ``reverse`` allows backing off slowly out of a tight corner.
     """
     s = settings
     comfort_margin_m = s.comfort_margin_m if comfort_margin_m is None else comfort_margin_m
@@ -203,17 +213,28 @@ def checked_command(
     order = np.argsort(cost, kind="stable")
     worst = np.full(len(order), -np.inf)
     moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort
+    slow = np.abs(cands[order, 0]) < 0.1
+    # The comfort margin is for driving along things; turning in place keeps the hard one.
+    hard_ok = moving & slow
+    comfort_ok = moving.copy()
+    if s.comfort_first and abs(v) >= 0.1:
+        # Asked to drive on: only a command keeping the comfort margin, a reverse not asked for
+        # left out, is taken before every candidate has been tried.
+        comfort_ok &= ~((cands[order, 0] < 0) & (v >= 0))
+        hard_ok = np.zeros_like(moving)
     for lo, hi in ((0, 1), (1, 7), (7, len(order))):
         batch = order[lo:hi]
         worst[lo:hi] = rollout_clearance(
             s, xy_m, yaw_rad, cands[batch], clearance_fn, offsets_m, current=current, accel_limits=accel_limits
         )
-        # The comfort margin is for driving along things; turning in place keeps the hard one.
-        slow = np.abs(cands[batch, 0]) < 0.1
-        keeps = moving[lo:hi] & ((worst[lo:hi] >= comfort) | (slow & (worst[lo:hi] >= hard)))
+        keeps = (comfort_ok[:hi] & (worst[:hi] >= comfort)) | (hard_ok[:hi] & (worst[:hi] >= hard))
         if keeps.any():
-            k = batch[int(np.argmax(keeps))]
+            k = order[int(np.argmax(keeps))]
             return float(cands[k, 0]), float(cands[k, 1])
+    keeps = moving & ((worst >= comfort) | (slow & (worst >= hard)))
+    if keeps.any():
+        k = order[int(np.argmax(keeps))]
+        return float(cands[k, 0]), float(cands[k, 1])
     if (worst >= hard).any():
         k = order[int(np.argmax(worst >= hard))]
         return float(cands[k, 0]), float(cands[k, 1])
@@ -224,8 +245,13 @@ def rollout_clearance(
     settings: ControllerSettings, xy_m, yaw_rad, cands, clearance_fn, offsets, *, current, accel_limits
 ) -> np.ndarray:
     """Smallest footprint clearance (per candidate command (n, 2)) over the check's horizon, with
-    the chair's acceleration limits applied from its ``current`` command."""
-    steps = 6
+    the chair's acceleration limits applied from its ``current`` command, at
+    ``settings.rollout_samples`` poses ``check_horizon_s / rollout_samples`` apart.
+
+    Six (the default) leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.58 m
+    from the axle then bulges up to about 0.04 m outside both sampled footprints, unseen.
+    """
+    steps = settings.rollout_samples
     dt = settings.check_horizon_s / steps
     n = len(cands)
     # The poses do not depend on the clearance, so integrate every step first and look the

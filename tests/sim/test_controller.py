@@ -1,4 +1,5 @@
-"""The tracker's clearance lookups: exact against brute force, saturation that decides alike."""
+"""The tracker's clearance lookups (exact against brute force, saturation that decides alike) and
+the footprint check's opt-in settings: the comfort margin first, more rollout samples."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from hfnav.sim.controller import (
     ControllerSettings,
     PathTracker,
     check_clearance,
+    checked_command,
     footprint_offsets_m,
     obstacle_clearance,
 )
@@ -89,3 +91,98 @@ def test_the_saturated_check_decides_as_the_exact_one(seed):
         assert commands[0] == commands[1]
         decided += commands[0] != (0.0, 0.0)
     assert decided > 30  # the poses exercise the check, not only standing still
+
+
+def _walled_grid(rng: np.random.Generator) -> OccupancyGrid:
+    occ = np.zeros((100, 120), bool)
+    occ[:2], occ[-2:], occ[:, :2], occ[:, -2:] = True, True, True, True
+    for _ in range(14):
+        i, j = rng.integers(4, 96), rng.integers(4, 116)
+        occ[i : i + rng.integers(1, 6), j : j + rng.integers(1, 6)] = True
+    return OccupancyGrid(occ, 0.05, (0.0, 0.0))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_comfort_first_keeps_the_comfort_margin_wherever_a_command_can(seed):
+    """Random poses near walls, asked to drive on (0.1 m/s or more), with ``comfort_first``: where
+    some forward command keeps the 0.10 m comfort margin over the rollout, the check's command
+    keeps it too, and is the cheapest that does; a slow turn that keeps only the 4 cm hard margin
+    never wins over it, however much cheaper (the default order lets it: the poses include such
+    cases, and there the default's command differs)."""
+    from hfnav.sim.controller import rollout_clearance
+
+    rng = np.random.default_rng(seed)
+    grid = _walled_grid(rng)
+    settings = ControllerSettings(comfort_first=True)
+    fn = check_clearance(grid, settings, border=False)
+    fp = footprint_offsets_m(1.0, 0.6)
+    free = grid.ij_to_xy_m(np.argwhere(~grid.occupied))
+    limits = (0.8, 2.0)
+    kept, contested = 0, 0
+    for _ in range(600):
+        xy = free[rng.integers(len(free))]
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        c, s = np.cos(yaw), np.sin(yaw)
+        now = float(fn(xy + fp @ np.array([[c, s], [-s, c]])).min())
+        if now < settings.footprint_margin_m:
+            continue
+        v, omega = float(rng.uniform(0.1, 1.0)), float(rng.uniform(-1.5, 1.5))
+        current = (float(rng.uniform(0.0, 1.0)), float(rng.uniform(-1, 1)))
+        got = checked_command(
+            settings, xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=current, accel_limits=limits
+        )
+        # Every forward candidate the check considers, each rolled out on its own.
+        cands = np.array(
+            [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0, -0.4, 0.4, -0.8, 0.8)]
+        )
+        cands = cands[np.any(cands != 0.0, axis=1)]
+        worst = rollout_clearance(settings, xy, yaw, cands, fn, fp, current=current, accel_limits=limits)
+        comfort = min(settings.comfort_margin_m, now)
+        cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2
+        ok = worst >= comfort
+        if not ok.any():
+            continue
+        best = cands[np.flatnonzero(ok)[np.argmin(cost[ok])]]
+        assert got == pytest.approx(tuple(best), abs=1e-12)
+        kept += 1
+        # A slow command keeping only the hard margin was cheaper than every comfortable one: the
+        # default order takes it instead.
+        hard_only = (np.abs(cands[:, 0]) < 0.1) & (worst >= min(settings.footprint_margin_m, now)) & ~ok
+        if hard_only.any() and cost[hard_only].min() < cost[ok].min():
+            contested += 1
+            default = checked_command(
+                ControllerSettings(), xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=current,
+                accel_limits=limits,
+            )  # fmt: skip
+            assert default != got
+    assert kept > 100 and contested >= 1  # the poses reach the contested case, not only open floor
+
+
+@pytest.mark.parametrize("omega", [-1.2, 0.6, 1.2])
+def test_more_rollout_samples_see_a_corner_sweep_past_an_obstacle_between_six(omega):
+    """Turning in place, a footprint corner sweeps an arc; an obstacle point on that arc, placed
+    midway between where the default six samples over the horizon put the corner, is missed by
+    them (about 0.07 m at 1.2 rad/s) and seen by 24."""
+    from hfnav.sim.controller import rollout_clearance
+
+    settings = ControllerSettings(rollout_samples=24)
+    fp = footprint_offsets_m(1.0, 0.6)
+    corner = fp[np.argmax(np.hypot(*fp.T) + 1e-9 * fp[:, 0] + 1e-6 * np.sign(omega) * fp[:, 1])]
+    radius, start = float(np.hypot(*corner)), float(np.arctan2(corner[1], corner[0]))
+    coarse = abs(omega) * settings.check_horizon_s / 6
+    angle = start + np.sign(omega) * 2.5 * coarse  # midway between the coarse samples 2 and 3
+    obstacle = radius * np.array([np.cos(angle), np.sin(angle)])
+
+    def clearance_fn(pts):
+        return np.hypot(*(np.asarray(pts) - obstacle).T)
+
+    def worst(s):
+        return rollout_clearance(
+            s, np.zeros(2), 0.0, np.array([[0.0, omega]]), clearance_fn, fp, current=(0.0, omega),
+            accel_limits=(np.inf, np.inf),
+        )[0]  # fmt: skip
+
+    # Six samples leave the corner 2 r sin(coarse / 4) from the point (0.07 m at 1.2 rad/s; other
+    # outline points may come a little nearer).
+    six = 2 * radius * np.sin(coarse / 4)
+    assert worst(ControllerSettings()) > 0.6 * six >= worst(settings)
