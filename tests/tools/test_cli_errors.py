@@ -68,6 +68,18 @@ def test_wrong_type_and_out_of_range(tmp_path, tiny):
 
 
 @pytest.mark.parametrize(
+    ("setting", "needle"),
+    [("rollout_samples = 1", "rollout_samples must be in [2, 100]"), ("rollout_samples = 2.5", "rollout_samples"),
+     ("comfort_first = 1", "comfort_first")],
+)  # fmt: skip
+def test_bad_footprint_check_settings_write_nothing(tmp_path, tiny, setting, needle):
+    tiny.write_text(GRID + f"\n[controller]\n{setting}\n")
+    out = tmp_path / "out"
+    assert_bad_input(hfnav("run", tiny, "--out", out), "tiny.toml", needle)
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize(
     ("start", "needle"),
     [("[4.5, 2.5]", "inside an obstacle"), ("[40.0, 1.0]", "off the map")],
 )
