@@ -60,10 +60,10 @@ class ControllerSettings:
     check_horizon_s: float = 1.2
     footprint_margin_m: float = 0.04
     comfort_margin_m: float = 0.10
-    # Opt-in (measured in the README's Known limitations, not yet the default): more footprint
-    # samples per rollout, and the comfort margin first whenever asked to drive on.
-    rollout_samples: int = 6
-    comfort_first: bool = False
+    # Footprint samples per rollout (24: 0.05 s apart, so a corner turning on the spot at 1.2
+    # rad/s moves about 0.03 m between them), and the comfort margin first whenever asked to drive on.
+    rollout_samples: int = 24
+    comfort_first: bool = True
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.control_rate_hz <= 50.0:
@@ -188,11 +188,12 @@ def checked_command(
 
     ``now_m`` is the footprint's clearance at this pose. ``comfort_margin_m`` (default: the
     settings') is kept where some command can, else ``footprint_margin_m``; a slow command (under
-    0.1 m/s: a turn in place) needs only the hard margin, and by default the cheapest command of
-    either kind wins. With ``settings.comfort_first``, where the requested ``v`` is 0.1 m/s or
-    more, the cheapest command keeping the comfort margin (a reverse not asked for excluded) wins
-    over any slow one keeping only the hard margin, so every candidate is rolled out before that
-    fallback. ``reverse`` allows backing off slowly out of a tight corner.
+    0.1 m/s: a turn in place) needs only the hard margin. With ``settings.comfort_first`` (the
+    default), where the requested ``v`` is 0.1 m/s or more, the cheapest command keeping the
+    comfort margin (a reverse not asked for excluded) wins over any slow one keeping only the hard
+    margin, so every candidate is rolled out before that fallback; without it the cheapest
+    command of either kind wins, and a slow turn can be taken at speed where driving on could have
+    kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner.
     """
     s = settings
     comfort_margin_m = s.comfort_margin_m if comfort_margin_m is None else comfort_margin_m
@@ -212,7 +213,11 @@ def checked_command(
     cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2 + 0.5 * ((cands[:, 0] < 0) & (v >= 0))
     order = np.argsort(cost, kind="stable")
     worst = np.full(len(order), -np.inf)
-    moving = np.any(cands[order] != 0.0, axis=1)  # standing still is the hard pass's last resort
+    # Standing still is the hard pass's last resort, and so is a command too small to move the
+    # footprint (a turn in place at a few mrad/s): taken for a move, it would win over a turn
+    # that keeps the margin, and hold the chair without saying so.
+    reach_m = float(np.hypot(offsets_m[:, 0], offsets_m[:, 1]).max())
+    moving = np.abs(cands[order, 0]) + reach_m * np.abs(cands[order, 1]) >= _STILL_MPS
     slow = np.abs(cands[order, 0]) < 0.1
     # The comfort margin is for driving along things; turning in place keeps the hard one.
     hard_ok = moving & slow
@@ -236,9 +241,13 @@ def checked_command(
         k = order[int(np.argmax(keeps))]
         return float(cands[k, 0]), float(cands[k, 1])
     if (worst >= hard).any():
-        k = order[int(np.argmax(worst >= hard))]
-        return float(cands[k, 0]), float(cands[k, 1])
+        i = int(np.argmax(worst >= hard))
+        return (float(cands[order[i], 0]), float(cands[order[i], 1])) if moving[i] else (0.0, 0.0)
     return 0.0, 0.0
+
+
+# A command under which no footprint point moves faster than this stands still (m/s).
+_STILL_MPS = 0.01
 
 
 def rollout_clearance(
@@ -248,8 +257,9 @@ def rollout_clearance(
     the chair's acceleration limits applied from its ``current`` command, at
     ``settings.rollout_samples`` poses ``check_horizon_s / rollout_samples`` apart.
 
-    Six (the default) leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.58 m
-    from the axle then bulges up to about 0.04 m outside both sampled footprints, unseen.
+    Six leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.58 m from the axle
+    then bulges up to about 0.04 m (the whole hard margin) outside both sampled footprints,
+    unseen; the default 24 leave 0.05 s, and a bulge of about 0.01 m.
     """
     steps = settings.rollout_samples
     dt = settings.check_horizon_s / steps

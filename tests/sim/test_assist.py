@@ -209,7 +209,7 @@ def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
     offsets = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
     check = check_clearance(one_goal.grid, ctl, border=False)
     accel = (sc.chair.max_accel_mps2, sc.chair.max_yaw_accel_radps2)
-    for x in (8.6, 8.8, 9.0):  # facing the east wall, close
+    for x in (8.8, 9.0, 9.2):  # facing the east wall, close
         xy = np.array([x, 3.0])
         now = assistant.footprint_clearance_m(xy, 0.0)
         step = assistant.step(xy, 0.0, (0.8, 0.0), now_m=now, current=(0.3, 0.0), dt_s=1 / 30)

@@ -13,6 +13,7 @@ from hfnav.sim.controller import (
     check_clearance,
     checked_command,
     footprint_offsets_m,
+    footprint_points_m,
     obstacle_clearance,
 )
 
@@ -135,7 +136,8 @@ def test_comfort_first_keeps_the_comfort_margin_wherever_a_command_can(seed):
         cands = np.array(
             [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0, -0.4, 0.4, -0.8, 0.8)]
         )
-        cands = cands[np.any(cands != 0.0, axis=1)]
+        # A command too small to move the footprint (1 cm/s) is no candidate.
+        cands = cands[np.abs(cands[:, 0]) + np.hypot(*fp.T).max() * np.abs(cands[:, 1]) >= 0.01]
         worst = rollout_clearance(settings, xy, yaw, cands, fn, fp, current=current, accel_limits=limits)
         comfort = min(settings.comfort_margin_m, now)
         cost = (cands[:, 0] - v) ** 2 + 0.3 * (cands[:, 1] - omega) ** 2
@@ -151,7 +153,7 @@ def test_comfort_first_keeps_the_comfort_margin_wherever_a_command_can(seed):
         if hard_only.any() and cost[hard_only].min() < cost[ok].min():
             contested += 1
             default = checked_command(
-                ControllerSettings(), xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=current,
+                ControllerSettings(comfort_first=False), xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=current,
                 accel_limits=limits,
             )  # fmt: skip
             assert default != got
@@ -165,7 +167,7 @@ def test_more_rollout_samples_see_a_corner_sweep_past_an_obstacle_between_six(om
     them (about 0.07 m at 1.2 rad/s) and seen by 24."""
     from hfnav.sim.controller import rollout_clearance
 
-    settings = ControllerSettings(rollout_samples=24)
+    settings = ControllerSettings()
     fp = footprint_offsets_m(1.0, 0.6)
     corner = fp[np.argmax(np.hypot(*fp.T) + 1e-9 * fp[:, 0] + 1e-6 * np.sign(omega) * fp[:, 1])]
     radius, start = float(np.hypot(*corner)), float(np.arctan2(corner[1], corner[0]))
@@ -185,4 +187,65 @@ def test_more_rollout_samples_see_a_corner_sweep_past_an_obstacle_between_six(om
     # Six samples leave the corner 2 r sin(coarse / 4) from the point (0.07 m at 1.2 rad/s; other
     # outline points may come a little nearer).
     six = 2 * radius * np.sin(coarse / 4)
-    assert worst(ControllerSettings()) > 0.6 * six >= worst(settings)
+    assert worst(ControllerSettings(rollout_samples=6)) > 0.6 * six >= worst(settings)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_check_never_returns_a_command_too_small_to_move_but_a_stop(seed):
+    """Over seeded random poses and requests near walls (turn rates near zero included), the
+    check's command either moves some footprint point at 1 cm/s or more, or is exactly a stop:
+    a turn in place at a few mrad/s holds the chair as a stop does, and must be told apart."""
+    rng = np.random.default_rng(seed)
+    grid = _walled_grid(rng)
+    settings = ControllerSettings()
+    fn = check_clearance(grid, settings, border=False)
+    fp = footprint_offsets_m(0.9, 0.64)
+    reach = float(np.hypot(*fp.T).max())
+    free = grid.ij_to_xy_m(np.argwhere(~grid.occupied))
+    stops = 0
+    for _ in range(300):
+        xy = free[rng.integers(len(free))]
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        c, s = np.cos(yaw), np.sin(yaw)
+        now = float(fn(xy + fp @ np.array([[c, s], [-s, c]])).min())
+        if now < settings.footprint_margin_m:
+            continue
+        v = float(rng.uniform(0.05, 1.0))
+        omega = float(rng.choice([rng.uniform(-0.01, 0.01), rng.uniform(-1.5, 1.5)]))
+        got = checked_command(
+            settings, xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=(v, omega),
+            accel_limits=(0.8, 2.0), comfort_margin_m=float(rng.uniform(0.04, 0.1)), reverse=bool(rng.random() < 0.5),
+        )  # fmt: skip
+        if got == (0.0, 0.0):
+            stops += 1
+        else:
+            assert abs(got[0]) + reach * abs(got[1]) >= 0.01, got
+    assert stops >= 1  # the poses reach the check's last resort too
+
+
+def test_a_chair_wedged_in_a_doorway_turns_out_rather_than_standing_still():
+    """Traced from a shared-control drive (the apartment's kitchen door, a drifting driver blended
+    with the assist): driving on came closer to the door's jamb at the chair's rear corner, and the
+    cheapest candidate keeping the margins was a turn in place at 3 mrad/s, which held the chair for
+    45 s without a refusal. Turning right at the asked speed keeps the margin, and is taken."""
+    from hfnav.sim.controller import rollout_clearance
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+    from tests.conftest import SCENARIOS
+
+    problem = build_problem(load_scenario(SCENARIOS / "apartment.toml"))
+    sc = problem.scenario
+    ctl = sc.controller
+    fn = check_clearance(problem.grid, ctl, border=False)
+    fp = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
+    accel = (sc.chair.max_accel_mps2, sc.chair.max_yaw_accel_radps2)
+    xy, yaw, asked, current, comfort = np.array([5.4115, 5.3111]), -0.0492, (0.1229, 0.0028), (0.0, 0.0028), 0.0863
+    now = float(fn(footprint_points_m(xy, yaw, fp)).min())
+    assert 0.085 < now < 0.09
+    got = checked_command(
+        ctl, xy, yaw, *asked, now_m=now, clearance_fn=fn, offsets_m=fp, current=current, accel_limits=accel,
+        comfort_margin_m=comfort, reverse=False,
+    )  # fmt: skip
+    assert got[0] == pytest.approx(asked[0]) and got[1] < -0.3
+    kept = rollout_clearance(ctl, xy, yaw, np.array([got]), fn, fp, current=current, accel_limits=accel)[0]
+    assert kept >= min(comfort, now)
