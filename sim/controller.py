@@ -193,10 +193,24 @@ def checked_command(
     comfort margin (a reverse not asked for excluded) wins over any slow one keeping only the hard
     margin, so every candidate is rolled out before that fallback; without it the cheapest
     command of either kind wins, and a slow turn can be taken at speed where driving on could have
-    kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner.
+    kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner. A
+    candidate too small to move the footprint (``|v| + r |omega|`` under 1 cm/s, ``r`` the
+    footprint's reach from the axle) stands still: it is returned only as an exact stop, so a
+    refusal reads as ``(0, 0)``. A request that small is returned as it is, or as a stop where
+    even it would break the hard rule, never as a larger command.
     """
     s = settings
     comfort_margin_m = s.comfort_margin_m if comfort_margin_m is None else comfort_margin_m
+    reach_m = float(np.hypot(offsets_m[:, 0], offsets_m[:, 1]).max())
+    if abs(v) + reach_m * abs(omega) < _STILL_MPS:
+        # Too small to move the footprint (a braked turn on the spot, say): the request itself,
+        # or a stop where even it would come closer than the hard rule allows; never a larger
+        # command, which the candidates around it all are.
+        kept = rollout_clearance(
+            s, xy_m, yaw_rad, np.array([[v, omega]]), clearance_fn, offsets_m, current=current,
+            accel_limits=accel_limits,
+        )[0]  # fmt: skip
+        return (float(v), float(omega)) if kept >= min(s.footprint_margin_m, now_m) else (0.0, 0.0)
     cands = [(v * fv, omega + dw) for fv in (1.0, 0.7, 0.4, 0.15, 0.0) for dw in (0.0, -0.4, 0.4, -0.8, 0.8)]
     if reverse:
         # Backing off a little is how a driver gets a long chair out of a tight corner (no
@@ -216,7 +230,6 @@ def checked_command(
     # Standing still is the hard pass's last resort, and so is a command too small to move the
     # footprint (a turn in place at a few mrad/s): taken for a move, it would win over a turn
     # that keeps the margin, and hold the chair without saying so.
-    reach_m = float(np.hypot(offsets_m[:, 0], offsets_m[:, 1]).max())
     moving = np.abs(cands[order, 0]) + reach_m * np.abs(cands[order, 1]) >= _STILL_MPS
     slow = np.abs(cands[order, 0]) < 0.1
     # The comfort margin is for driving along things; turning in place keeps the hard one.
@@ -246,7 +259,7 @@ def checked_command(
     return 0.0, 0.0
 
 
-# A command under which no footprint point moves faster than this stands still (m/s).
+# A command with |v| + reach |omega| under this (m/s), a bound on its footprint's speed, stands still.
 _STILL_MPS = 0.01
 
 
@@ -257,8 +270,8 @@ def rollout_clearance(
     the chair's acceleration limits applied from its ``current`` command, at
     ``settings.rollout_samples`` poses ``check_horizon_s / rollout_samples`` apart.
 
-    Six leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.58 m from the axle
-    then bulges up to about 0.04 m (the whole hard margin) outside both sampled footprints,
+    Six leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.55 m from the axle
+    (the shipped chair's) then bulges up to about 0.04 m (the whole hard margin) outside both sampled footprints,
     unseen; the default 24 leave 0.05 s, and a bulge of about 0.01 m.
     """
     steps = settings.rollout_samples

@@ -103,6 +103,19 @@ def _walled_grid(rng: np.random.Generator) -> OccupancyGrid:
     return OccupancyGrid(occ, 0.05, (0.0, 0.0))
 
 
+def _poses_clear_of(grid, fn, fp, rng, n, margin_m):
+    """Of ``n`` seeded random poses on ``grid``'s free cells, those whose footprint ``fp`` keeps
+    ``margin_m`` by the clearance ``fn``: ``(xy, yaw, clearance)``."""
+    free = grid.ij_to_xy_m(np.argwhere(~grid.occupied))
+    for _ in range(n):
+        xy = free[rng.integers(len(free))]
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        c, s = np.cos(yaw), np.sin(yaw)
+        now = float(fn(xy + fp @ np.array([[c, s], [-s, c]])).min())
+        if now >= margin_m:
+            yield xy, yaw, now
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_comfort_first_keeps_the_comfort_margin_wherever_a_command_can(seed):
     """Random poses near walls, asked to drive on (0.1 m/s or more), with ``comfort_first``: where
@@ -117,16 +130,9 @@ def test_comfort_first_keeps_the_comfort_margin_wherever_a_command_can(seed):
     settings = ControllerSettings(comfort_first=True)
     fn = check_clearance(grid, settings, border=False)
     fp = footprint_offsets_m(1.0, 0.6)
-    free = grid.ij_to_xy_m(np.argwhere(~grid.occupied))
     limits = (0.8, 2.0)
     kept, contested = 0, 0
-    for _ in range(600):
-        xy = free[rng.integers(len(free))]
-        yaw = float(rng.uniform(-np.pi, np.pi))
-        c, s = np.cos(yaw), np.sin(yaw)
-        now = float(fn(xy + fp @ np.array([[c, s], [-s, c]])).min())
-        if now < settings.footprint_margin_m:
-            continue
+    for xy, yaw, now in _poses_clear_of(grid, fn, fp, rng, 600, settings.footprint_margin_m):
         v, omega = float(rng.uniform(0.1, 1.0)), float(rng.uniform(-1.5, 1.5))
         current = (float(rng.uniform(0.0, 1.0)), float(rng.uniform(-1, 1)))
         got = checked_command(
@@ -192,42 +198,40 @@ def test_more_rollout_samples_see_a_corner_sweep_past_an_obstacle_between_six(om
 
 @pytest.mark.parametrize("seed", range(3))
 def test_the_check_never_returns_a_command_too_small_to_move_but_a_stop(seed):
-    """Over seeded random poses and requests near walls (turn rates near zero included), the
-    check's command either moves some footprint point at 1 cm/s or more, or is exactly a stop:
-    a turn in place at a few mrad/s holds the chair as a stop does, and must be told apart."""
+    """Over seeded random poses and requests near walls (speeds and turn rates near zero
+    included), the check's command either moves the footprint at 1 cm/s or more, or is exactly a
+    stop: a turn in place at a few mrad/s holds the chair as a stop does, and must be told apart.
+    A request that small itself comes back as it is or as a stop, never as a turn (the other way,
+    at 0.4 rad/s, was the first version's answer)."""
     rng = np.random.default_rng(seed)
     grid = _walled_grid(rng)
     settings = ControllerSettings()
     fn = check_clearance(grid, settings, border=False)
     fp = footprint_offsets_m(0.9, 0.64)
     reach = float(np.hypot(*fp.T).max())
-    free = grid.ij_to_xy_m(np.argwhere(~grid.occupied))
-    stops = 0
-    for _ in range(300):
-        xy = free[rng.integers(len(free))]
-        yaw = float(rng.uniform(-np.pi, np.pi))
-        c, s = np.cos(yaw), np.sin(yaw)
-        now = float(fn(xy + fp @ np.array([[c, s], [-s, c]])).min())
-        if now < settings.footprint_margin_m:
-            continue
-        v = float(rng.uniform(0.05, 1.0))
+    stops = small = 0
+    for xy, yaw, now in _poses_clear_of(grid, fn, fp, rng, 300, settings.footprint_margin_m):
+        v = float(rng.choice([rng.uniform(-0.005, 0.005), rng.uniform(0.05, 1.0)]))
         omega = float(rng.choice([rng.uniform(-0.01, 0.01), rng.uniform(-1.5, 1.5)]))
         got = checked_command(
             settings, xy, yaw, v, omega, now_m=now, clearance_fn=fn, offsets_m=fp, current=(v, omega),
             accel_limits=(0.8, 2.0), comfort_margin_m=float(rng.uniform(0.04, 0.1)), reverse=bool(rng.random() < 0.5),
         )  # fmt: skip
-        if got == (0.0, 0.0):
+        if abs(v) + reach * abs(omega) < 0.01:
+            assert got in ((v, omega), (0.0, 0.0))  # a request too small to move: never a larger command
+            small += 1
+        elif got == (0.0, 0.0):
             stops += 1
         else:
             assert abs(got[0]) + reach * abs(got[1]) >= 0.01, got
-    assert stops >= 1  # the poses reach the check's last resort too
+    assert stops >= 1 and small >= 10  # the poses reach the check's last resort, and tiny requests
 
 
 def test_a_chair_wedged_in_a_doorway_turns_out_rather_than_standing_still():
     """Traced from a shared-control drive (the apartment's kitchen door, a drifting driver blended
     with the assist): driving on came closer to the door's jamb at the chair's rear corner, and the
     cheapest candidate keeping the margins was a turn in place at 3 mrad/s, which held the chair for
-    45 s without a refusal. Turning right at the asked speed keeps the margin, and is taken."""
+    46 s without a refusal. Turning right at the asked speed keeps the margin, and is taken."""
     from hfnav.sim.controller import rollout_clearance
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
