@@ -271,8 +271,8 @@ def rollout_clearance(
     ``settings.rollout_samples`` poses ``check_horizon_s / rollout_samples`` apart.
 
     Six leave 0.2 s between them: turning in place at 1.2 rad/s, a corner 0.55 m from the axle
-    (the shipped chair's) then bulges up to about 0.04 m (the whole hard margin) outside both sampled footprints,
-    unseen; the default 24 leave 0.05 s, and a bulge of about 0.01 m.
+    (the shipped chair's) then bulges up to about 0.04 m (the whole hard margin) outside both
+    sampled footprints, unseen; the default 24 leave 0.05 s, and a bulge of about 0.01 m.
     """
     steps = settings.rollout_samples
     dt = settings.check_horizon_s / steps
