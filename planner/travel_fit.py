@@ -94,8 +94,8 @@ class TravelFitSettings:
 
     l2: float = 1e-4
     chiral_l2: float = 1e-2
-    cell_l2: float = 1.0
-    smooth: float = 10.0
+    cell_l2: float = 10.0
+    smooth: float = 0.1
     background: float = 0.1
     background_stride: int = 2
     power: float = 3.0
