@@ -92,7 +92,7 @@ def test_the_shipped_bases_are_named_among_the_variants():
     from hfnav.sim.transfer import _shipped_value
 
     assert _shipped_value("spec") == next(iter(SPEC_VARIANTS))
-    assert _shipped_value("radius_cell") == 4.0 and _shipped_value("smooth") == 0.1
+    assert _shipped_value("radius_cell") == 4.0 and _shipped_value("smooth") == 0.1 and _shipped_value("cell_l2") == 10.0
     # Every sweep's grid holds its shipped setting, so the selection can keep it or say it lost.
     from hfnav.sim.transfer import CELLS_GRID, FEATURE_GRID, SPEC_GRID
 
