@@ -129,7 +129,8 @@ def markdown(result: dict) -> list[str]:
         "",
         f"**Shared control** (simulated drivers, {n_starts} starts per scene on {scenes} shipped scenes; success = reached the"
         " goal with 0 collisions; time = median over scenes of the median ratio to the ideal driver from the same"
-        " start, over the episodes that reached the goal, from starts the ideal driver reached; target: where unassisted drives fail 30% or more, blend-learned succeeds 95% in at most 1.3x)",
+        " start, over the episodes that reached the goal, from starts the ideal driver reached; target: where"
+        " unassisted drives fail 30% or more, blend-learned succeeds 95% in at most 1.3x)",
         "",
         "| driver | severity | " + " | ".join(conditions) + " | target |",
         "|---|---:|" + "---:|" * len(conditions) + ":---:|",

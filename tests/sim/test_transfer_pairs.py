@@ -3,7 +3,16 @@
 import pytest
 
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.transfer import SPEC_VARIANTS, choose_setting, evaluate_pair, fit_settings, load_pairs
+from hfnav.sim.transfer import (
+    CELLS_GRID,
+    FEATURE_GRID,
+    SPEC_GRID,
+    SPEC_VARIANTS,
+    choose_setting,
+    evaluate_pair,
+    fit_settings,
+    load_pairs,
+)
 
 PAIRS = {p.name: p for p in load_pairs()}
 PREFERENCES = ("keep_right", "wide_berth", "wall_following")
@@ -92,10 +101,9 @@ def test_the_shipped_bases_are_named_among_the_variants():
     from hfnav.sim.transfer import _shipped_value
 
     assert _shipped_value("spec") == next(iter(SPEC_VARIANTS))
-    assert _shipped_value("radius_cell") == 4.0 and _shipped_value("smooth") == 0.1 and _shipped_value("cell_l2") == 10.0
+    assert _shipped_value("radius_cell") == 4.0
+    assert _shipped_value("cell_l2") == 10.0 and _shipped_value("smooth") == 0.1
     # Every sweep's grid holds its shipped setting, so the selection can keep it or say it lost.
-    from hfnav.sim.transfer import CELLS_GRID, FEATURE_GRID, SPEC_GRID
-
     for grid in (CELLS_GRID, FEATURE_GRID, SPEC_GRID):
         assert {k: _shipped_value(k) for k in grid[0]} in grid
 
