@@ -13,18 +13,31 @@ boundary (a map extruded at its own resolution) does not spill into the neighbou
 :func:`downsample_any` is the matching conservative resampling of one grid onto another frame:
 a target cell is marked if any source cell marked overlaps it. :func:`rectangle_distance_m` gives
 the exact distance from every cell centre to the rectangles, so that a C-space inflated from the
-geometry is not thickened by the cells' own extent.
+geometry is not thickened by the cells' own extent. :class:`ObstacleGeometry` holds a scene's
+obstacles as measured (the rectangles, and the cells of what is not a rectangle), and
+:func:`rectangle_clearance` gives the exact distance from any points to the rectangles, for the
+footprint check: a grid's squares can sit up to half a cell inside a wall's face, and a thin wall
+at an angle can leave whole cells unmarked between a centre-ray grid's cells.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid
 
-__all__ = ["TOUCH_TOL_M", "downsample_any", "rasterize_rectangles", "rectangle_distance_m"]
+__all__ = [
+    "TOUCH_TOL_M",
+    "ObstacleGeometry",
+    "downsample_any",
+    "rasterize_rectangles",
+    "rectangle_clearance",
+    "rectangle_distance_m",
+]
 
 TOUCH_TOL_M = 1e-7
 
@@ -134,6 +147,136 @@ def rectangle_distance_m(
         block = out[r0[k] : r1[k], c0[k] : c1[k]]
         np.minimum(block, np.where(d <= max_distance_m, d, np.inf), out=block)
     return out
+
+
+@dataclass(frozen=True)
+class ObstacleGeometry:
+    """A scene's obstacles as the footprint check and the C-space see them.
+
+    Attributes
+    ----------
+    center_xy_m : (N, 2) array
+        Centres of the oriented rectangles (walls, boxes, a map's merged runs), world metres.
+    half_size_xy_m : (N, 2) array
+        Their half extents along their own axes, metres.
+    yaw_rad : (N,) array
+        Their rotations from the world x axis, radians.
+    others : tuple of OccupancyGrid
+        The obstacles that are not rectangles, as the squares of each grid's occupied cells, each
+        grid in its own frame (URDF models on a fine lattice, a map's blocked unknown space in the
+        planning grid's cells).
+    """
+
+    center_xy_m: np.ndarray
+    half_size_xy_m: np.ndarray
+    yaw_rad: np.ndarray
+    others: tuple[OccupancyGrid, ...] = ()
+
+    def cell_distance_m(self, template: OccupancyGrid, *, max_distance_m: float) -> np.ndarray:
+        """Metres (rows, cols) from each cell centre of ``template``'s frame to the nearest
+        obstacle (0 inside one); farther than ``max_distance_m`` from every rectangle, a cell may
+        get the distance to the other obstacles only, or ``inf``. Distances to another frame's
+        cells are read at the fine cell holding each centre, less that cell's half diagonal, so
+        they never exceed the true distance to those squares."""
+        distance = rectangle_distance_m(
+            template, self.center_xy_m, self.half_size_xy_m, self.yaw_rad, max_distance_m=max_distance_m
+        )
+        for grid in self.others:
+            if not grid.occupied.any():
+                continue
+            edt = grid.obstacle_distance_m(border_is_obstacle=False)
+            same = grid.shape == template.shape and grid.resolution_m == template.resolution_m
+            if same and np.allclose(grid.origin_xy_m, template.origin_xy_m, rtol=0, atol=1e-9):
+                distance = np.minimum(distance, edt)
+                continue
+            ij = grid.xy_m_to_ij(template.ij_to_xy_m(np.argwhere(np.ones(template.shape, bool))))
+            on = grid.contains_ij(ij)
+            read = np.full(len(ij), np.inf)
+            read[on] = edt[ij[on, 0], ij[on, 1]] - math.sqrt(0.5) * grid.resolution_m
+            distance = np.minimum(distance, np.maximum(read, 0.0).reshape(template.shape))
+        return distance
+
+
+def rectangle_clearance(
+    center_xy_m: np.ndarray,
+    half_size_xy_m: np.ndarray,
+    yaw_rad: np.ndarray,
+    *,
+    saturate_m: float,
+    bin_m: float | None = None,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A function: points (n, 2) -> ``min(exact distance to the nearest rectangle, saturate_m)``
+    (n,), 0 inside a rectangle.
+
+    The plane is cut into square bins (``bin_m``, default ``max(0.25, saturate_m / 2)``), and
+    each bin lists the rectangles that can come within ``saturate_m`` of it (its centre within
+    ``saturate_m`` plus half its diagonal of the rectangle), so a point is measured against a few
+    rectangles, not all. Points that are not finite raise ``ValueError``.
+    """
+    if not (math.isfinite(saturate_m) and saturate_m >= 0):
+        raise ValueError(f"saturate_m must be finite and >= 0, got {saturate_m}")
+    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
+    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
+    yaws = np.asarray(yaw_rad, float).reshape(-1)
+    if not (len(centres) == len(halves) == len(yaws)):
+        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    cap = float(saturate_m)
+
+    def check(points_xy_m) -> np.ndarray:
+        pts = np.asarray(points_xy_m, float).reshape(-1, 2)
+        if not np.isfinite(pts).all():
+            raise ValueError("points must be finite")
+        return pts
+
+    if len(centres) == 0:
+        return lambda pts: np.full(len(check(pts)), cap)
+    b = float(bin_m) if bin_m is not None else max(0.25, 0.5 * cap)
+    cos, sin = np.cos(yaws), np.sin(yaws)
+    extent = np.column_stack([halves[:, 0] * np.abs(cos) + halves[:, 1] * np.abs(sin),
+                              halves[:, 0] * np.abs(sin) + halves[:, 1] * np.abs(cos)])  # fmt: skip
+    lo = (centres - extent).min(axis=0) - cap - b
+    hi = (centres + extent).max(axis=0) + cap + b
+    nx, ny = (np.ceil((hi - lo) / b).astype(int) + 1).tolist()
+    reach = cap + b / math.sqrt(2.0) + 1e-9
+    pairs_bin, pairs_rect = [], []
+    for k in range(len(centres)):
+        j0, i0 = np.floor((centres[k] - extent[k] - reach - lo) / b).astype(int)
+        j1, i1 = np.floor((centres[k] + extent[k] + reach - lo) / b).astype(int) + 1
+        jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+        dx = lo[0] + (jj + 0.5) * b - centres[k, 0]
+        dy = lo[1] + (ii + 0.5) * b - centres[k, 1]
+        d = np.hypot(np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0),
+                     np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0))  # fmt: skip
+        near = d <= reach
+        pairs_bin.append(ii[near] * nx + jj[near])
+        pairs_rect.append(np.full(int(near.sum()), k))
+    bins, rects = np.concatenate(pairs_bin), np.concatenate(pairs_rect)
+    order = np.argsort(bins, kind="stable")
+    bins, rects = bins[order], rects[order]
+    counts = np.bincount(bins, minlength=nx * ny)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+
+    def clearance(points_xy_m: np.ndarray) -> np.ndarray:
+        pts = check(points_xy_m)
+        out = np.full(len(pts), cap)
+        ij = np.floor((pts - lo) / b).astype(np.int64)
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        flat = ij[inside, 1] * nx + ij[inside, 0]
+        n = counts[flat]
+        if len(n) == 0 or n.max() == 0:
+            return out
+        slot = np.arange(n.max())[None, :]
+        valid = slot < n[:, None]
+        k = rects[np.where(valid, starts[flat][:, None] + slot, 0)]
+        p = pts[inside]
+        dx = p[:, None, 0] - centres[k, 0]
+        dy = p[:, None, 1] - centres[k, 1]
+        d = np.hypot(np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0),
+                     np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0))  # fmt: skip
+        out[inside] = np.minimum(np.where(valid, d, np.inf).min(axis=1), cap)
+        return out
+
+    return clearance
 
 
 def downsample_any(source: np.ndarray, source_grid: OccupancyGrid, template: OccupancyGrid) -> np.ndarray:

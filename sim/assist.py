@@ -290,8 +290,8 @@ class Assistant:
             raise ValueError("one field per candidate goal")
         self.ctl, self.params = sc.controller, sc.chair
         self.offsets = footprint_offsets_m(self.params.length_m, self.params.width_m)
-        self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only)
-        self.check = check_clearance(problem.grid, self.ctl, border=sc.grid_only)
+        self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only, geometry=problem.obstacles)
+        self.check = check_clearance(problem.grid, self.ctl, border=sc.grid_only, geometry=problem.obstacles)
         self.accel = (self.params.max_accel_mps2, self.params.max_yaw_accel_radps2)
         lookahead = max(1, round(settings.intent_lookahead_m / problem.cspace.resolution_m))
         self.belief = GoalBelief(
@@ -409,6 +409,14 @@ class Assistant:
                 self.ctl, xy_m, yaw_rad, v, omega, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
                 current=current, accel_limits=self.accel, comfort_margin_m=comfort, reverse=user[0] < 0,
             )  # fmt: skip
+            if (v, omega) == (0.0, 0.0) and asked != (0.0, 0.0) and weight > 0:
+                # The assist's share made the command unsafe: the user's own, as `safety` filters
+                # it, so the blend never holds the chair where the safety filter would let it go.
+                v, omega = checked_command(
+                    self.ctl, xy_m, yaw_rad, *user, now_m=now_m, clearance_fn=self.check, offsets_m=self.offsets,
+                    current=current, accel_limits=self.accel, comfort_margin_m=self.ctl.footprint_margin_m,
+                    reverse=user[0] < 0,
+                )  # fmt: skip
         refused = (v, omega) == (0.0, 0.0) and asked != (0.0, 0.0)
         # The assist command logged is the one blended (on the spot, the brake).
         return AssistStep(user, blended, (v, omega), weight, belief.copy(), goal, self.lag.lag_s, refused)

@@ -30,6 +30,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from hfnav.planner.raster import ObstacleGeometry, rectangle_clearance
+
 __all__ = [
     "ControllerSettings",
     "PathTracker",
@@ -79,16 +81,38 @@ class ControllerSettings:
             raise ValueError(f"rollout_samples must be in [2, 100], got {self.rollout_samples}")
 
 
-def obstacle_clearance(grid, *, border: bool, saturate_m: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
-    """A function: world points (n, 2) -> exact distance (n,) to the nearest occupied cell's square.
+GEOMETRY_FAR_M = 2.0
 
-    The four nearest occupied cell centres are looked up in a k-d tree and the distance to each
-    one's square is computed exactly (the nearest square is always among them on a grid). With
-    ``saturate_m`` the function returns ``min(distance, saturate_m)``, still exactly: the search
-    then stops at the centres that could be nearer than ``saturate_m``, several times faster
-    away from obstacles, and points with no occupied cell near enough are not searched at all
+
+def obstacle_clearance(
+    grid, *, border: bool, saturate_m: float | None = None, geometry: ObstacleGeometry | None = None
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A function: world points (n, 2) -> exact distance (n,) to the nearest obstacle.
+
+    With ``geometry`` (a :class:`~hfnav.planner.raster.ObstacleGeometry`, a planning problem's
+    ``obstacles``), the obstacles are its rectangles, measured exactly
+    (:func:`~hfnav.planner.raster.rectangle_clearance`), and the squares of its other cells, so
+    a wall's face counts where it is, not where the grid's cells put it; beyond
+    ``GEOMETRY_FAR_M`` (2 m) from every obstacle the distance reads 2 m unless ``saturate_m``
+    is given. Without it the obstacles are ``grid``'s occupied cells' squares: the four nearest
+    occupied cell centres are looked up in a k-d tree and the distance to each one's square is
+    computed exactly (the nearest square is always among them on a grid). With ``saturate_m``
+    the function returns ``min(distance, saturate_m)``, still exactly: the search then stops at
+    the centres that could be nearer than ``saturate_m``, several times faster away from
+    obstacles, and points with no occupied cell near enough are not searched at all
     (:func:`_skip_far`).
     """
+    if geometry is not None:
+        cap = GEOMETRY_FAR_M if saturate_m is None else float(saturate_m)
+        parts = [rectangle_clearance(geometry.center_xy_m, geometry.half_size_xy_m, geometry.yaw_rad, saturate_m=cap)]
+        parts += [obstacle_clearance(g, border=False, saturate_m=cap) for g in geometry.others if g.occupied.any()]
+        if border:
+            parts.append(
+                obstacle_clearance(grid.with_occupied(np.zeros(grid.shape, bool)), border=True, saturate_m=cap)
+            )
+        if len(parts) == 1:
+            return parts[0]
+        return lambda pts: np.min([f(pts) for f in parts], axis=0)
     occ = np.pad(grid.occupied, 1, constant_values=True) if border else grid.occupied
     cells = np.argwhere(occ) - (1 if border else 0)
     if len(cells) == 0:
@@ -149,12 +173,17 @@ def _skip_far(grid, occ: np.ndarray, shift: int, cap: float, exact: Callable) ->
     return clearance
 
 
-def check_clearance(grid, settings: ControllerSettings, *, border: bool) -> Callable[[np.ndarray], np.ndarray]:
-    """The footprint check's clearance function: :func:`obstacle_clearance` saturated at the
-    larger of the check's two margins, which is all the check compares with, so it decides
-    exactly as with the full distance."""
+def check_clearance(
+    grid, settings: ControllerSettings, *, border: bool, geometry: ObstacleGeometry | None = None
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The footprint check's clearance function: :func:`obstacle_clearance` (on ``geometry``
+    where given) saturated at the larger of the check's two margins, which is all the check
+    compares with, so it decides exactly as with the full distance."""
     return obstacle_clearance(
-        grid, border=border, saturate_m=max(settings.comfort_margin_m, settings.footprint_margin_m)
+        grid,
+        border=border,
+        saturate_m=max(settings.comfort_margin_m, settings.footprint_margin_m),
+        geometry=geometry,
     )
 
 

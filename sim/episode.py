@@ -144,8 +144,8 @@ def run_episode(
             return plan_path_xy_m(problem, hfield, xy, directions)
 
     footprint = footprint_offsets_m(params.length_m, params.width_m)
-    clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only)
-    check_clearance_at = check_clearance(problem.grid, ctl, border=sc.grid_only)
+    clearance_at = obstacle_clearance(problem.grid, border=sc.grid_only, geometry=problem.obstacles)
+    check_clearance_at = check_clearance(problem.grid, ctl, border=sc.grid_only, geometry=problem.obstacles)
     loop_settings = LoopSettings(control_rate_hz=ctl.control_rate_hz)
     trace = {k: [] for k in TRACE_KEYS}
     plans, events = [], []
@@ -239,7 +239,7 @@ def random_starts(problem: PlanningProblem, n: int, rng: np.random.Generator) ->
     """
     p = problem.scenario.chair
     turn_radius = 0.5 * float(np.hypot(p.length_m, p.width_m)) + p.inflation_margin_m
-    clearance = problem.grid.obstacle_distance_m(border_is_obstacle=problem.scenario.grid_only)
+    clearance = problem.cell_clearance_m()
     ok = problem.reachable & ~problem.goal & (clearance >= turn_radius)
     cells = np.argwhere(ok)
     xy = problem.cspace.ij_to_xy_m(cells)

@@ -15,6 +15,7 @@ import numpy as np
 
 from hfnav.planner.field import goal_connected
 from hfnav.planner.grid import OccupancyGrid
+from hfnav.planner.raster import ObstacleGeometry
 from hfnav.sim.scenario import Scenario
 
 __all__ = ["PlanningProblem", "TaskError", "build_problem", "inflation_radius_m"]
@@ -46,6 +47,10 @@ class PlanningProblem:
     place_kinds : tuple of str
         Empty when the goals are the scenario's; for a scenario without goals built with
         ``places_as_goals``, ``"room"`` or ``"door"`` per goal cell (in ``goal_xy_m`` order).
+    obstacles : ObstacleGeometry or None
+        The measured obstacles' geometry (boxes exactly, the rest as cells), which the C-space
+        is inflated from and the footprint check and clearance figures measure against; None
+        for grid-only scenarios, whose cells are the obstacles.
     """
 
     scenario: Scenario
@@ -57,6 +62,16 @@ class PlanningProblem:
     start_yaw_rad: float
     inflation_m: float
     place_kinds: tuple[str, ...] = ()
+    obstacles: ObstacleGeometry | None = None
+
+    def cell_clearance_m(self) -> np.ndarray:
+        """Metres (rows, cols) from each cell centre to the nearest obstacle: measured from the
+        geometry (:attr:`obstacles`) where there is one, else from the grid's cells' squares (and
+        the border, for grid-only scenarios)."""
+        if self.obstacles is None:
+            return self.grid.obstacle_distance_m(border_is_obstacle=self.scenario.grid_only)
+        reach = 2.0 * float(np.hypot(self.scenario.chair.length_m, self.scenario.chair.width_m))
+        return self.obstacles.cell_distance_m(self.grid, max_distance_m=reach)
 
     @property
     def resolution_m(self) -> float:
@@ -121,8 +136,14 @@ def _check_size(shape, resolution_m: float, max_cells: int | None, where) -> Non
 
 def _measure(world, scenario: Scenario, max_cells: int | None, inflation_m: float):
     """Measure the scenario's grid, refusing one too large to solve or with nothing measured.
-    Returns the grid and, for a conservative grid, the distance (rows, cols) from each cell
-    centre to the obstacles' geometry (None otherwise) to inflate it by."""
+    Returns the grid, its obstacles' geometry, and the distance (rows, cols) from each cell
+    centre to the obstacles to inflate it by (None without inflation): for a conservative grid,
+    to the geometry; for a centre-ray grid, to the nearer of the geometry and the grid's own
+    cells' squares. The C-space then blocks every cell either puts within the inflation radius:
+    the cells can leave out the end of a wall at an angle, and the geometry alone (not the
+    cells, on which the transfer hyperparameters were chosen) frees cells beside walls that cut
+    a cell, which cost the transfer test rows turned by 30 degrees their lead.
+    """
     _, shape, res = world.grid_frame(scenario.grid)
     _check_size(shape, res, max_cells, scenario.path)
     grid = world.measure_occupancy(scenario.grid)
@@ -132,10 +153,13 @@ def _measure(world, scenario: Scenario, max_cells: int | None, inflation_m: floa
             f"{scenario.path}: no obstacle was measured: [grid] floor_threshold_m = "
             f"{scenario.grid.floor_threshold_m:g} m is above every obstacle (the tallest reaches {top:.2f} m)"
         )
+    geometry = world.obstacle_geometry(grid, scenario.grid)
     distance = None
-    if grid.meta.get("occupancy") == "conservative" and inflation_m > 0:
+    if inflation_m > 0:
         distance = world.obstacle_distance_m(grid, scenario.grid, max_distance_m=inflation_m + res)
-    return grid, distance
+        if grid.meta.get("occupancy") != "conservative":
+            distance = np.minimum(distance, grid.obstacle_distance_m())
+    return grid, geometry, distance
 
 
 def _places_as_goals(cspace: OccupancyGrid, start, where) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -205,7 +229,7 @@ def build_problem(
     inflation = inflation_radius_m(scenario) if inflate_m is None else float(inflate_m)
     if not (np.isfinite(inflation) and inflation >= 0):
         raise TaskError(f"{where}: the inflation radius must be >= 0 metres, got {inflation}")
-    distance = None
+    distance = geometry = None
     if scenario.grid_only:
         grid, goal = scenario.cell_grid()
         _check_size(grid.shape, grid.resolution_m, max_cells, where)
@@ -214,9 +238,9 @@ def build_problem(
             from hfnav.sim.world import World
 
             with World(scenario) as w:
-                grid, distance = _measure(w, scenario, max_cells, inflation)
+                grid, geometry, distance = _measure(w, scenario, max_cells, inflation)
         else:
-            grid, distance = _measure(world, scenario, max_cells, inflation)
+            grid, geometry, distance = _measure(world, scenario, max_cells, inflation)
         goal = np.zeros(grid.shape, bool)
     cspace = grid.inflate(inflation, distance_m=distance)
     for k, gxy in enumerate(scenario.task.goal_xy_m):
@@ -237,7 +261,9 @@ def build_problem(
     if not goal.any():
         raise TaskError(f"{where}: no goal: give [task] goal_xy_m (or G cells in [grid] cells)")
     goal_xy = grid.ij_to_xy_m(np.argwhere(goal))
-    problem = PlanningProblem(scenario, grid, cspace, goal, goal_xy, start, task.start_yaw_rad, inflation, kinds)
+    problem = PlanningProblem(
+        scenario, grid, cspace, goal, goal_xy, start, task.start_yaw_rad, inflation, kinds, geometry
+    )
     if start is not None:
         problem.check_start(start)
     return problem

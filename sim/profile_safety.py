@@ -27,7 +27,7 @@ def random_pairs(problem, n: int, rng: np.random.Generator, *, min_separation_m:
 
     chair = problem.scenario.chair
     room = 0.5 * float(np.hypot(chair.length_m, chair.width_m)) + chair.inflation_margin_m
-    clearance = problem.grid.obstacle_distance_m(border_is_obstacle=problem.scenario.grid_only)
+    clearance = problem.cell_clearance_m()
     cells = np.argwhere(problem.reachable & (clearance >= room))
     out = []
     while len(out) < n:

@@ -82,7 +82,7 @@ def footprint_clearance_m(problem, xy_m: np.ndarray, yaw_rad: np.ndarray) -> flo
     from hfnav.sim.controller import footprint_offsets_m, obstacle_clearance
 
     chair = problem.scenario.chair
-    clearance = obstacle_clearance(problem.grid, border=problem.scenario.grid_only)
+    clearance = obstacle_clearance(problem.grid, border=problem.scenario.grid_only, geometry=problem.obstacles)
     offsets = footprint_offsets_m(chair.length_m, chair.width_m)
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     pts = xy_m[:, None, :] + np.stack(

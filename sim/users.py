@@ -75,7 +75,7 @@ class SimulatedUser:
         sc = problem.scenario
         self.ctl, self.params = sc.controller, sc.chair
         self.directions = descent_directions(field)
-        self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only)
+        self.clearance = obstacle_clearance(problem.grid, border=sc.grid_only, geometry=problem.obstacles)
         self.footprint = footprint_offsets_m(self.params.length_m, self.params.width_m)
         self.tracker: PathTracker | None = None
         self.latch = KeyLatch()

@@ -16,7 +16,9 @@ Occupancy. ``[grid] occupancy = "conservative"`` (the default for scenes with a 
 cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`),
 and URDF models, whose geometry is not boxes, are sampled by vertical rays on a lattice of at
 most ``model_sample_m`` spacing over their bounding boxes; :meth:`World.obstacle_distance_m`
-gives the distances to the geometry that its C-space is inflated by. ``"centre"`` (the default
+gives the distances to the geometry that its C-space is inflated by. :meth:`World.obstacle_geometry`
+gives that geometry itself (the boxes, and the cells of the rest), which the footprint check and
+the clearance figures measure against, whatever the grid's method. ``"centre"`` (the default
 for hand-built scenes, on which the transfer hyperparameters were chosen) is one vertical ray
 per cell centre, which loses obstacles that cover no centre. Rays are cast from above everything
 down to ``floor_threshold_m`` with ``rayTestBatch``, in chunks of at most 16383 rays (the batch
@@ -35,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hfnav.planner.grid import OccupancyGrid, RosMap, read_ros_map
-from hfnav.planner.raster import downsample_any, rasterize_rectangles, rectangle_distance_m
+from hfnav.planner.raster import ObstacleGeometry, downsample_any, rasterize_rectangles
 from hfnav.sim.chair import FLOOR_GROUP, SCENE_GROUP, SCENE_MASK
 from hfnav.sim.scenario import GridSpec, Scenario, ScenarioError
 
@@ -321,22 +323,33 @@ class World:
                 occupied = occupied | unknown
         return OccupancyGrid(occupied, res, origin, meta)
 
+    def obstacle_geometry(self, grid: OccupancyGrid, spec: GridSpec | None = None) -> ObstacleGeometry:
+        """The obstacles of a grid measured here (:meth:`measure_occupancy`, either method), as
+        geometry: the boxes reaching above the floor threshold, exactly; URDF models sampled on a
+        lattice of ``model_sample_m`` cells over ``grid``'s extent, whatever the grid's own method
+        and cell size; and a map's blocked unknown space in ``grid``'s cells."""
+        spec = spec or self.scenario.grid
+        others = []
+        if self.model_bodies:
+            res = spec.model_sample_m
+            rows, cols = (math.ceil(n * grid.resolution_m / res - 1e-9) for n in grid.shape)
+            fine = OccupancyGrid(np.zeros((rows, cols), bool), res, grid.origin_xy_m)
+            others.append(fine.with_occupied(self._sample_models(fine, spec)))
+        if grid.meta.get("unknown_is_obstacle") and np.any(grid.meta["unknown"]):
+            others.append(grid.with_occupied(np.asarray(grid.meta["unknown"], bool)))
+        return ObstacleGeometry(*self._tall_boxes(spec), others=tuple(others))
+
     def obstacle_distance_m(self, grid: OccupancyGrid, spec: GridSpec | None = None, *, max_distance_m: float):
-        """Metres from each cell centre of a conservative ``grid`` (from :meth:`measure_occupancy`)
-        to the obstacles, measured from their geometry: exactly to the boxes, to the squares of
-        the other occupied cells (URDF models, blocked unknown space), and to the grid's edge.
+        """Metres from each cell centre of ``grid`` (from :meth:`measure_occupancy`) to the
+        obstacles, measured from their geometry (:meth:`obstacle_geometry`): exactly to the boxes,
+        to the squares of the other obstacle cells, and to the grid's edge; 0 in occupied cells.
         Beyond ``max_distance_m`` from all of them, a cell may get ``inf``. (rows, cols) float.
         """
-        spec = spec or self.scenario.grid
         rows, cols = grid.shape
         i, j = np.indices(grid.shape)
         edge = (np.minimum(np.minimum(i, rows - 1 - i), np.minimum(j, cols - 1 - j)) + 0.5) * grid.resolution_m
-        boxes = self._tall_boxes(spec)
-        distance = np.minimum(edge, rectangle_distance_m(grid, *boxes, max_distance_m=max_distance_m))
-        others = grid.occupied & ~rasterize_rectangles(grid, *boxes)
-        if others.any():
-            distance = np.minimum(distance, grid.with_occupied(others).obstacle_distance_m(border_is_obstacle=False))
-        return np.where(grid.occupied, 0.0, distance)
+        distance = self.obstacle_geometry(grid, spec).cell_distance_m(grid, max_distance_m=max_distance_m)
+        return np.where(grid.occupied, 0.0, np.minimum(edge, distance))
 
     def _tall_boxes(self, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centres (N, 2), half sizes (N, 2) and yaws (N,) of the boxes reaching above the floor

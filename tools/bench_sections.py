@@ -273,7 +273,7 @@ def bench_sim(quick: bool, rng: np.random.Generator, say) -> dict:
         goal_radius_m=0.2,
         accel_limits=(0.8, 2.0),
     )
-    clear = check_clearance(problem.grid, sc.controller, border=False)
+    clear = check_clearance(problem.grid, sc.controller, border=False, geometry=problem.obstacles)
     fp = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
     tr = ep.trace
     ticks = []

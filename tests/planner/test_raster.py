@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hfnav.planner.grid import OccupancyGrid
-from hfnav.planner.raster import downsample_any, rasterize_rectangles, rectangle_distance_m
+from hfnav.planner.raster import downsample_any, rasterize_rectangles, rectangle_clearance, rectangle_distance_m
 
 
 def _clip(poly: list[tuple[float, float]], x0, y0, x1, y1) -> list[tuple[float, float]]:
@@ -164,3 +164,48 @@ def test_inflating_by_geometry_distance_is_never_thicker_than_by_cell_squares(rn
     assert (grid.occupied <= by_geometry.occupied).all()
     with pytest.raises(ValueError, match="shape"):
         grid.inflate(0.38, distance_m=distance[:-1])
+
+
+def _polygon_distance(points, centre, half, yaw) -> np.ndarray:
+    from matplotlib.path import Path as PolygonPath
+
+    c, s = math.cos(yaw), math.sin(yaw)
+    signs = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    corners = np.array(
+        [centre + [c * a * half[0] - s * b * half[1], s * a * half[0] + c * b * half[1]] for a, b in signs]
+    )
+    edges = np.min([_segment_distance(points, corners[k], corners[(k + 1) % 4]) for k in range(4)], axis=0)
+    return np.where(PolygonPath(corners).contains_points(points), 0.0, edges)
+
+
+@pytest.mark.parametrize("bin_m", [None, 0.05, 1.0])
+def test_rectangle_clearance_is_the_exact_distance_to_the_nearest_rectangle(rng, bin_m):
+    """Seeded scenes of walls and posts at any angle, any size: the binned lookup returns exactly
+    the distance to the nearest rectangle's polygon (0 inside), saturated at the cap, whatever the
+    bin size; off the bins' extent, the cap."""
+    near = inside = 0
+    for _ in range(10):
+        n = int(rng.integers(1, 12))
+        centres, halves = rng.uniform(0.0, 4.0, (n, 2)), rng.uniform(0.005, 1.5, (n, 2))
+        yaws = rng.uniform(-np.pi, np.pi, n)
+        points = rng.uniform(-2.0, 6.0, (3000, 2))
+        expected = np.min(
+            [_polygon_distance(points, *rect) for rect in zip(centres, halves, yaws, strict=True)], axis=0
+        )
+        for cap in (0.04, 0.1, 2.0):
+            got = rectangle_clearance(centres, halves, yaws, saturate_m=cap, bin_m=bin_m)(points)
+            np.testing.assert_allclose(got, np.minimum(expected, cap), rtol=0, atol=1e-12)
+        near, inside = near + (expected < 0.1).sum(), inside + (expected == 0).sum()
+    assert near > 500 and inside > 100  # points near and inside rectangles were tried
+
+
+def test_rectangle_clearance_edge_cases():
+    none = rectangle_clearance(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), saturate_m=0.1)
+    np.testing.assert_array_equal(none(np.zeros((3, 2))), [0.1, 0.1, 0.1])
+    one = rectangle_clearance([[0.0, 0.0]], [[0.5, 0.05]], [0.0], saturate_m=0.1)
+    np.testing.assert_allclose(one(np.array([[0.0, 0.12], [0.55, 0.05], [100.0, 100.0]])), [0.07, 0.05, 0.1])
+    assert one(np.zeros((0, 2))).shape == (0,)
+    with pytest.raises(ValueError, match="finite"):
+        one(np.array([[np.nan, 0.0]]))
+    with pytest.raises(ValueError, match="saturate_m"):
+        rectangle_clearance([[0.0, 0.0]], [[0.5, 0.05]], [0.0], saturate_m=np.inf)

@@ -160,17 +160,18 @@ def test_a_driver_who_needs_no_help_gets_none(one_goal):
 
 def test_the_blend_keeps_the_comfort_margin_for_its_own_share_only(tmp_path):
     """With no weight the blend is the safety filter (the hard margin); with weight, the check
-    keeps the hard margin plus the assist's share of the way to the comfort margin."""
+    keeps the hard margin plus the assist's share of the way to the comfort margin, and where
+    that refuses the blend, the user's own command is filtered as safety filters it."""
     from hfnav.sim.controller import checked_command
 
     (tmp_path / "room.toml").write_text(ROOM.replace("GOALS", "[9.0, 0.7]"))  # along the south wall
     one_goal = build_problem(load_scenario(tmp_path / "room.toml"))
     ctl, chair = one_goal.scenario.controller, one_goal.scenario.chair
     offsets = footprint_offsets_m(chair.length_m, chair.width_m)
-    check = check_clearance(one_goal.grid, ctl, border=False)
+    check = check_clearance(one_goal.grid, ctl, border=False, geometry=one_goal.obstacles)
     accel = (chair.max_accel_mps2, chair.max_yaw_accel_radps2)
     rng = np.random.default_rng(5)
-    differs = 0
+    differs = refused_blends = 0
     for _ in range(60):  # poses along the south wall, heading roughly along it
         xy = np.array([rng.uniform(2.0, 7.0), rng.uniform(0.5, 0.65)])
         yaw = float(rng.uniform(-0.3, 0.0))
@@ -190,6 +191,9 @@ def test_the_blend_keeps_the_comfort_margin_for_its_own_share_only(tmp_path):
             ctl, xy, yaw, *blended, now_m=now, clearance_fn=check, offsets_m=offsets, current=kw["current"],
             accel_limits=accel, comfort_margin_m=margin, reverse=False,
         )  # fmt: skip
+        if expected == (0.0, 0.0) and w > 0:
+            refused_blends += 1
+            expected = passed  # the blend refused: the user's own command, as safety filters it
         assert step.executed == expected
         hard = checked_command(
             ctl, xy, yaw, *blended, now_m=now, clearance_fn=check, offsets_m=offsets, current=kw["current"],
@@ -197,6 +201,7 @@ def test_the_blend_keeps_the_comfort_margin_for_its_own_share_only(tmp_path):
         )  # fmt: skip
         differs += hard != expected
     assert differs >= 5  # the poses are near enough the wall for the margin to matter
+    assert refused_blends >= 5  # and so are they for the fallback to the user's own command
 
 
 def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
@@ -207,7 +212,7 @@ def test_safety_passes_a_clear_command_and_stops_short_of_a_wall(one_goal):
     assert step.executed == (0.6, 0.2)  # minimal intervention: nothing to do here
     sc, ctl = one_goal.scenario, one_goal.scenario.controller
     offsets = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
-    check = check_clearance(one_goal.grid, ctl, border=False)
+    check = check_clearance(one_goal.grid, ctl, border=False, geometry=one_goal.obstacles)
     accel = (sc.chair.max_accel_mps2, sc.chair.max_yaw_accel_radps2)
     for x in (8.8, 9.0, 9.2):  # facing the east wall, close
         xy = np.array([x, 3.0])
@@ -286,7 +291,7 @@ def test_with_no_goal_the_assist_infers_among_the_rooms_and_doorways():
     last = steps[-1][0].belief
     assert last[door] + last[kitchen] + last[far_door] > 0.8
     _, xy, yaw = steps[-1]
-    steps = _drive(assistant, xy, yaw, _shaky(goals[kitchen]), 5.0)
+    steps = _drive(assistant, xy, yaw, _shaky(goals[kitchen]), 6.0)
     assert steps[-1][0].belief.argmax() == kitchen and steps[-1][0].belief[kitchen] > 0.6
     assert max(s.weight for s, _, _ in steps) > 0.3  # and it helps a shaky command once it is sure
 

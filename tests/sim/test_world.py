@@ -219,3 +219,35 @@ def test_a_conservative_grid_is_inflated_from_the_geometry_not_its_cells(tmp_pat
     assert problem.cspace.occupied[rows_y[1.65], column] and not problem.cspace.occupied[rows_y[1.55], column]
     squares = problem.grid.inflate(0.38)
     assert squares.occupied[rows_y[2.45], column]  # the old inflation from the cells' squares
+
+
+def test_the_footprint_checks_distance_is_the_physics_distance_at_30_degree_walls(rng):
+    """The check measures against the boxes themselves: near the ward's walls (30 degrees, 0.1 m
+    cells) its distance equals PyBullet's closest distance to the static bodies, to 1 mm (Bullet's
+    own tolerance), where the centre-ray grid's squares overstate the room by several cm."""
+    from hfnav.sim.controller import obstacle_clearance
+
+    sc = load_scenario(SCENARIOS / "ward.toml")
+    with World(sc) as world:
+        problem = build_problem(sc, world=world)
+        exact = obstacle_clearance(problem.grid, border=False, geometry=problem.obstacles)
+        squares = obstacle_clearance(problem.grid, border=False)
+        lo = np.array(problem.grid.origin_xy_m)
+        pts = rng.uniform(lo, lo + np.array(problem.grid.shape[::-1]) * problem.grid.resolution_m, (20000, 2))
+        d = exact(pts)
+        pts = pts[(d > 0.005) & (d < 0.15)][:60]
+        assert len(pts) == 60
+        pb, radius = world.pb, 0.002
+        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=world.client)
+        probe = pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=world.client)
+        physics = []
+        for x, y in pts:
+            pb.resetBasePositionAndOrientation(probe, [x, y, 0.3], [0, 0, 0, 1], physicsClientId=world.client)
+            near = [
+                c[8]
+                for s in world.static_bodies
+                for c in pb.getClosestPoints(probe, s, 0.3, physicsClientId=world.client)
+            ]
+            physics.append(min(near) + radius)
+        np.testing.assert_allclose(exact(pts), physics, rtol=0, atol=1e-3)
+        assert (squares(pts) - np.array(physics)).max() > 0.02  # what the grid's squares would have said
