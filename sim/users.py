@@ -18,6 +18,13 @@ impairment; at 0 every model is the ideal driver (``switch`` still quantised, at
 ``drift``   fatigue: the turn-rate gain falls to ``1 - 0.6 S`` over 15 s while a bias of
             ``0.35 S`` rad/s (a random side) builds up over 10 s.
 
+Every driver, as a person would, backs off when the chair will not move: after
+``stuck_s`` (2 s) of asking for motion, as they see it (through their reaction delay), with the
+chair not moving, they look behind and back off at ``backoff_mps`` for ``backoff_s`` (1 s),
+straight or turning either way, whichever keeps the footprint farthest from the obstacles (and
+not at all where none keeps the check's hard margin), then drive on. A chair held by the footprint
+check (whose status line reads "back up") and one pressed against a wall both look like this.
+
 Each model is a teleop input source (``poll(t_s, state)`` returns a latch with ``v_mps``,
 ``omega_radps`` and ``quit``); every random choice comes from the ``numpy.random.Generator`` it
 is given.
@@ -44,6 +51,10 @@ class UserSettings:
     """The ideal driver underneath every model."""
 
     cruise_mps: float = 0.6
+    stuck_s: float = 2.0
+    backoff_s: float = 1.0
+    backoff_mps: float = 0.2
+    backoff_turn_radps: float = 0.6
 
 
 class SimulatedUser:
@@ -87,6 +98,8 @@ class SimulatedUser:
         self.freq_hz = rng.uniform(3.0, 6.0, 12)
         self.phase = rng.uniform(0.0, 2 * math.pi, 12)
         self.bias_sign = float(rng.choice([-1.0, 1.0]))
+        self.still_since = (-math.inf, None, 0.0)  # since when the chair has seen no motion, and where
+        self.backoff = (-math.inf, 0.0)  # until when the driver backs off, and at what turn rate
 
     def describe(self) -> str:
         return f"simulated:{self.model}:{self.severity:g}"
@@ -121,7 +134,22 @@ class SimulatedUser:
         while len(self.seen) > 1 and self.seen[1][0] <= t_s - self.lag_s + 1e-9:
             self.seen.popleft()
         _, xy, yaw = self.seen[0]
+        if t_s < self.backoff[0]:
+            self.latch.v_mps, self.latch.omega_radps, self.latch.quit = (
+                -self.settings.backoff_mps,
+                self.backoff[1],
+                False,
+            )
+            return self.latch
         v, omega = self._ideal(xy, yaw)
+        if self._stuck(t_s, xy, yaw):
+            turn = self._backoff_turn(xy, yaw)
+            if turn is not None:
+                self.backoff = (t_s + self.settings.backoff_s, turn)
+                self.held = (0.0, 0.0, -math.inf)
+                self.still_since = (-math.inf, None, 0.0)
+                self.latch.v_mps, self.latch.omega_radps, self.latch.quit = -self.settings.backoff_mps, turn, False
+                return self.latch
         s = self.severity
         if self.model == "tremor":
             noise = np.sin(2 * math.pi * self.freq_hz * t_s + self.phase).sum() / math.sqrt(len(self.freq_hz) / 2)
@@ -136,6 +164,34 @@ class SimulatedUser:
         self.latch.quit = self.tracker is not None and self.tracker.stopped
         return self.latch
 
+    def _stuck(self, t_s: float, xy: np.ndarray, yaw: float) -> bool:
+        """Whether the chair, as the driver sees it, has not moved for ``stuck_s`` while they
+        asked it to (their last command was not a stop)."""
+        since, at, at_yaw = self.still_since
+        asked = abs(self.latch.v_mps) > 0.02 or abs(self.latch.omega_radps) > 0.05
+        moved = at is None or np.hypot(*(xy - at)) > 0.02 or abs(_wrap(yaw - at_yaw)) > 0.05
+        if moved or not asked:
+            self.still_since = (t_s, xy.copy(), yaw)
+            return False
+        return t_s - since >= self.settings.stuck_s
+
+    def _backoff_turn(self, xy: np.ndarray, yaw: float) -> float | None:
+        """The turn rate to back off at: of straight back and back turning either way, the one
+        whose footprint keeps farthest from the obstacles over the back-off, if it keeps the
+        check's hard margin; None if none does."""
+        u = self.settings
+        dt = u.backoff_s / 10
+        best, best_clear = None, self.ctl.footprint_margin_m
+        for turn in (0.0, u.backoff_turn_radps, -u.backoff_turn_radps):
+            p, a, clear = xy.astype(float), float(yaw), math.inf
+            for _ in range(10):
+                a += turn * dt
+                p = p - u.backoff_mps * dt * np.array([math.cos(a), math.sin(a)])
+                clear = min(clear, float(self.clearance(footprint_points_m(p, a, self.footprint)).min()))
+            if clear > best_clear:
+                best, best_clear = turn, clear
+        return best
+
     def _switch(self, t_s: float, v: float, omega: float) -> tuple[float, float]:
         cruise = self.settings.cruise_mps
         if v <= 0.02 and abs(omega) <= 0.05:
@@ -149,6 +205,10 @@ class SimulatedUser:
         if wanted != self.held[:2] and t_s - self.held[2] >= self.hold_s:
             self.held = (*wanted, t_s)
         return self.held[0], self.held[1]
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def make_user(problem, field, model: str, severity: float, rng: np.random.Generator) -> SimulatedUser:

@@ -11,7 +11,7 @@ from hfnav.planner.field import solve_field
 from hfnav.sim.chair import ChairState
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.users import SimulatedUser, make_user
+from hfnav.sim.users import SimulatedUser, UserSettings, make_user
 from tests.conftest import SCENARIOS
 
 
@@ -22,6 +22,8 @@ def gallery():
 
 
 SWITCH = {(0.0, 0.0), (0.6, 0.0), (0.3, 0.6), (0.3, -0.6), (0.0, 0.8), (0.0, -0.8)}
+# For measuring an impairment with the chair held still: a driver who never backs off.
+PATIENT = UserSettings(stuck_s=math.inf)
 
 
 def _state(xy, yaw):
@@ -55,8 +57,10 @@ def test_tremor_is_band_limited_noise_of_the_stated_size(gallery):
     n, dt = 30 * 40, 1 / 30
     poses = _poses(problem, 1) * n  # standing still: the ideal command is constant
     for severity in (0.5, 1.0):
-        tremor = _commands(SimulatedUser(problem, field, "tremor", severity, np.random.default_rng(1)), poses, dt)
-        ideal = _commands(make_user(problem, field, "ideal", 0.0, np.random.default_rng(1)), poses, dt)
+        tremor = _commands(
+            SimulatedUser(problem, field, "tremor", severity, np.random.default_rng(1), PATIENT), poses, dt
+        )
+        ideal = _commands(SimulatedUser(problem, field, "ideal", 0.0, np.random.default_rng(1), PATIENT), poses, dt)
         noise = tremor[:, 1] - ideal[:, 1]
         assert np.sqrt(np.mean(noise**2)) == pytest.approx(1.5 * severity, rel=0.15)
         power = np.abs(np.fft.rfft(noise)) ** 2
@@ -93,10 +97,31 @@ def test_switch_input_holds_each_of_six_commands(gallery):
 def test_drift_builds_a_bias_and_loses_gain(gallery):
     problem, field = gallery
     poses = _poses(problem, 1) * (30 * 20)
-    drift = _commands(SimulatedUser(problem, field, "drift", 1.0, np.random.default_rng(4)), poses)
-    ideal = _commands(make_user(problem, field, "ideal", 0.0, np.random.default_rng(4)), poses)
+    drift = _commands(SimulatedUser(problem, field, "drift", 1.0, np.random.default_rng(4), PATIENT), poses)
+    ideal = _commands(SimulatedUser(problem, field, "ideal", 0.0, np.random.default_rng(4), PATIENT), poses)
     t = np.arange(len(poses)) / 30
     gain = 1.0 - 0.6 * np.minimum(1.0, t / 15.0)
     bias = drift[:, 1] - gain * ideal[:, 1]
     np.testing.assert_allclose(np.abs(bias), 0.35 * np.minimum(1.0, t / 10.0), atol=1e-9)
     assert len(set(np.sign(bias[t > 0]))) == 1 and math.isclose(abs(bias[-1]), 0.35)
+
+
+@pytest.mark.parametrize("model", ["ideal", "switch", "delay"])
+def test_a_driver_whose_chair_will_not_move_backs_off_after_looking_behind(gallery, model):
+    """Held still while asking to move, the driver backs off for a second after 2 s (held from
+    the start, their reaction delay changes nothing), at 0.2 m/s, straight or turning, then drives
+    on; with obstacles all round, they never back off."""
+    problem, field = gallery
+    dt, pose = 1 / 30, _poses(problem, 1)[0]
+    user = SimulatedUser(problem, field, model, 1.0, np.random.default_rng(3))
+    cmds = _commands(user, [pose] * (30 * 6), dt)
+    back = np.flatnonzero(cmds[:, 0] < 0)
+    assert len(back), "never backed off"
+    assert back[0] * dt == pytest.approx(2.0, abs=0.05)
+    first = back[back < back[0] + 40]  # the first back-off: one second of one command
+    assert len(first) == 30 and np.all(cmds[first, 0] == -0.2)
+    assert set(cmds[first, 1]) <= {0.0, 0.6, -0.6} and len(set(cmds[first, 1])) == 1
+    assert (cmds[: back[0], 0] >= 0).all() and (cmds[first[-1] + 1 : first[-1] + 20, 0] >= 0).all()
+    boxed = SimulatedUser(problem, field, model, 1.0, np.random.default_rng(3))
+    boxed.clearance = lambda pts: np.zeros(len(np.asarray(pts).reshape(-1, 2)))  # walls all round
+    assert (_commands(boxed, [pose] * (30 * 6), dt)[:, 0] >= 0).all()
