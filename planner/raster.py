@@ -208,7 +208,7 @@ def rectangle_clearance(
     """A function: points (n, 2) -> ``min(exact distance to the nearest rectangle, saturate_m)``
     (n,), 0 inside a rectangle.
 
-    The plane is cut into square bins (``bin_m``, default ``max(0.25, saturate_m / 2)``), and
+    The plane is cut into square bins (``bin_m``, default ``max(0.1, saturate_m / 2)``), and
     each bin lists the rectangles that can come within ``saturate_m`` of it (its centre within
     ``saturate_m`` plus half its diagonal of the rectangle), so a point is measured against a few
     rectangles, not all. Points that are not finite raise ``ValueError``.
@@ -230,7 +230,7 @@ def rectangle_clearance(
 
     if len(centres) == 0:
         return lambda pts: np.full(len(check(pts)), cap)
-    b = float(bin_m) if bin_m is not None else max(0.25, 0.5 * cap)
+    b = float(bin_m) if bin_m is not None else max(0.1, 0.5 * cap)
     cos, sin = np.cos(yaws), np.sin(yaws)
     extent = np.column_stack([halves[:, 0] * np.abs(cos) + halves[:, 1] * np.abs(sin),
                               halves[:, 0] * np.abs(sin) + halves[:, 1] * np.abs(cos)])  # fmt: skip
