@@ -42,6 +42,24 @@ __all__ = [
 TOUCH_TOL_M = 1e-7
 
 
+def _rectangles(center_xy_m, half_size_xy_m, yaw_rad) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (N, 2), half sizes (N, 2) and yaws (N,) as float arrays, one row per rectangle."""
+    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
+    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
+    yaws = np.asarray(yaw_rad, float).reshape(-1)
+    if not (len(centres) == len(halves) == len(yaws)):
+        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    return centres, halves, yaws
+
+
+def _offset_distance(dx, dy, cos, sin, half_x, half_y) -> np.ndarray:
+    """Distance (broadcast shape) from points at world offsets ``(dx, dy)`` from a rectangle's
+    centre to the rectangle of half sizes ``half_x``, ``half_y`` turned by ``(cos, sin)``; 0 inside."""
+    along = np.maximum(np.abs(dx * cos + dy * sin) - half_x, 0.0)
+    across = np.maximum(np.abs(-dx * sin + dy * cos) - half_y, 0.0)
+    return np.hypot(along, across)
+
+
 def rasterize_rectangles(
     template: OccupancyGrid,
     center_xy_m: np.ndarray,
@@ -69,11 +87,7 @@ def rasterize_rectangles(
     -------
     (rows, cols) bool array, row 0 at the bottom (the grid's axis order).
     """
-    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
-    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
-    yaws = np.asarray(yaw_rad, float).reshape(-1)
-    if not (len(centres) == len(halves) == len(yaws)):
-        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    centres, halves, yaws = _rectangles(center_xy_m, half_size_xy_m, yaw_rad)
     if not (np.isfinite(centres).all() and np.isfinite(halves).all() and np.isfinite(yaws).all()):
         raise ValueError("rectangles need finite centres, sizes and angles")
     if (halves <= 0).any():
@@ -124,11 +138,7 @@ def rectangle_distance_m(
     """
     if not (math.isfinite(max_distance_m) and max_distance_m >= 0):
         raise ValueError(f"max_distance_m must be finite and >= 0, got {max_distance_m}")
-    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
-    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
-    yaws = np.asarray(yaw_rad, float).reshape(-1)
-    if not (len(centres) == len(halves) == len(yaws)):
-        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    centres, halves, yaws = _rectangles(center_xy_m, half_size_xy_m, yaw_rad)
     out = np.full(template.shape, np.inf)
     if len(centres) == 0:
         return out
@@ -141,9 +151,7 @@ def rectangle_distance_m(
     for k in np.flatnonzero((c1 > c0) & (r1 > r0)):
         dx = (ox + (np.arange(c0[k], c1[k]) + 0.5) * res - centres[k, 0])[None, :]
         dy = (oy + (np.arange(r0[k], r1[k]) + 0.5) * res - centres[k, 1])[:, None]
-        along = np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0)
-        across = np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0)
-        d = np.hypot(along, across)
+        d = _offset_distance(dx, dy, cos[k], sin[k], halves[k, 0], halves[k, 1])
         block = out[r0[k] : r1[k], c0[k] : c1[k]]
         np.minimum(block, np.where(d <= max_distance_m, d, np.inf), out=block)
     return out
@@ -215,11 +223,7 @@ def rectangle_clearance(
     """
     if not (math.isfinite(saturate_m) and saturate_m >= 0):
         raise ValueError(f"saturate_m must be finite and >= 0, got {saturate_m}")
-    centres = np.asarray(center_xy_m, float).reshape(-1, 2)
-    halves = np.asarray(half_size_xy_m, float).reshape(-1, 2)
-    yaws = np.asarray(yaw_rad, float).reshape(-1)
-    if not (len(centres) == len(halves) == len(yaws)):
-        raise ValueError("center_xy_m, half_size_xy_m and yaw_rad need one row per rectangle")
+    centres, halves, yaws = _rectangles(center_xy_m, half_size_xy_m, yaw_rad)
     cap = float(saturate_m)
 
     def check(points_xy_m) -> np.ndarray:
@@ -245,8 +249,7 @@ def rectangle_clearance(
         jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
         dx = lo[0] + (jj + 0.5) * b - centres[k, 0]
         dy = lo[1] + (ii + 0.5) * b - centres[k, 1]
-        d = np.hypot(np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0),
-                     np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0))  # fmt: skip
+        d = _offset_distance(dx, dy, cos[k], sin[k], halves[k, 0], halves[k, 1])
         near = d <= reach
         pairs_bin.append(ii[near] * nx + jj[near])
         pairs_rect.append(np.full(int(near.sum()), k))
@@ -271,8 +274,7 @@ def rectangle_clearance(
         p = pts[inside]
         dx = p[:, None, 0] - centres[k, 0]
         dy = p[:, None, 1] - centres[k, 1]
-        d = np.hypot(np.maximum(np.abs(dx * cos[k] + dy * sin[k]) - halves[k, 0], 0.0),
-                     np.maximum(np.abs(-dx * sin[k] + dy * cos[k]) - halves[k, 1], 0.0))  # fmt: skip
+        d = _offset_distance(dx, dy, cos[k], sin[k], halves[k, 0], halves[k, 1])
         out[inside] = np.minimum(np.where(valid, d, np.inf).min(axis=1), cap)
         return out
 
