@@ -48,9 +48,10 @@ class PlanningProblem:
         Empty when the goals are the scenario's; for a scenario without goals built with
         ``places_as_goals``, ``"room"`` or ``"door"`` per goal cell (in ``goal_xy_m`` order).
     obstacles : ObstacleGeometry or None
-        The measured obstacles' geometry (boxes exactly, the rest as cells), which the C-space
-        is inflated from and the footprint check and clearance figures measure against; None
-        for grid-only scenarios, whose cells are the obstacles.
+        The measured obstacles' geometry (boxes exactly, the rest as cells), which the footprint
+        check and the clearance figures measure against and the C-space is inflated from (a
+        centre-ray grid's from its own cells too); None for grid-only scenarios, whose cells are
+        the obstacles.
     """
 
     scenario: Scenario
@@ -156,7 +157,7 @@ def _measure(world, scenario: Scenario, max_cells: int | None, inflation_m: floa
     geometry = world.obstacle_geometry(grid, scenario.grid)
     distance = None
     if inflation_m > 0:
-        distance = world.obstacle_distance_m(grid, scenario.grid, max_distance_m=inflation_m + res)
+        distance = world.obstacle_distance_m(grid, scenario.grid, max_distance_m=inflation_m + res, geometry=geometry)
         if grid.meta.get("occupancy") != "conservative":
             distance = np.minimum(distance, grid.obstacle_distance_m())
     return grid, geometry, distance

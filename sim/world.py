@@ -339,16 +339,25 @@ class World:
             others.append(grid.with_occupied(np.asarray(grid.meta["unknown"], bool)))
         return ObstacleGeometry(*self._tall_boxes(spec), others=tuple(others))
 
-    def obstacle_distance_m(self, grid: OccupancyGrid, spec: GridSpec | None = None, *, max_distance_m: float):
+    def obstacle_distance_m(
+        self,
+        grid: OccupancyGrid,
+        spec: GridSpec | None = None,
+        *,
+        max_distance_m: float,
+        geometry: ObstacleGeometry | None = None,
+    ):
         """Metres from each cell centre of ``grid`` (from :meth:`measure_occupancy`) to the
-        obstacles, measured from their geometry (:meth:`obstacle_geometry`): exactly to the boxes,
-        to the squares of the other obstacle cells, and to the grid's edge; 0 in occupied cells.
-        Beyond ``max_distance_m`` from all of them, a cell may get ``inf``. (rows, cols) float.
+        obstacles, measured from their geometry (``geometry``, default :meth:`obstacle_geometry`,
+        which ray casts the models again): exactly to the boxes, to the squares of the other
+        obstacle cells, and to the grid's edge; 0 in occupied cells. Beyond ``max_distance_m``
+        from all of them, a cell may get ``inf``. (rows, cols) float.
         """
         rows, cols = grid.shape
         i, j = np.indices(grid.shape)
         edge = (np.minimum(np.minimum(i, rows - 1 - i), np.minimum(j, cols - 1 - j)) + 0.5) * grid.resolution_m
-        distance = self.obstacle_geometry(grid, spec).cell_distance_m(grid, max_distance_m=max_distance_m)
+        geometry = geometry or self.obstacle_geometry(grid, spec)
+        distance = geometry.cell_distance_m(grid, max_distance_m=max_distance_m)
         return np.where(grid.occupied, 0.0, np.minimum(edge, distance))
 
     def _tall_boxes(self, spec: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
