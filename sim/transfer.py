@@ -38,6 +38,7 @@ from hfnav.planner.policy import validity
 from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
+from hfnav.sim.profile_safety import CLEARANCE_FLOOR_M
 
 __all__ = ["METHODS", "Case", "Pair", "bench_transfer", "choose_setting", "evaluate_pair", "fit_settings", "load_pairs"]
 
@@ -291,12 +292,13 @@ def _shipped_value(key: str):
 
 
 def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[dict, dict]:
-    """The best row (lowest finite ``mean_ratio`` among those with ``all_reached``) and the chosen
-    one: the ``shipped`` setting's row if it is admissible and its mean ratio is at most
-    ``1 + margin`` times the best's, else the best. ``ValueError`` if no row is admissible."""
-    admissible = [r for r in rows if r["all_reached"] and math.isfinite(r["mean_ratio"])]
+    """The best row (lowest finite ``mean_ratio`` among the admissible: ``all_reached`` and
+    ``floor_kept``) and the chosen one: the ``shipped`` setting's row if it is admissible and its
+    mean ratio is at most ``1 + margin`` times the best's, else the best. ``ValueError`` if no row
+    is admissible."""
+    admissible = [r for r in rows if r["all_reached"] and r["floor_kept"] and math.isfinite(r["mean_ratio"])]
     if not admissible:
-        raise ValueError("no setting reached every validation goal without collision")
+        raise ValueError("no setting reached every validation goal without collision, keeping the clearance floor")
     best = min(admissible, key=lambda r: r["mean_ratio"])
     incumbent = next((r for r in admissible if r["settings"] == shipped), None)
     keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
@@ -335,15 +337,21 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
             raise ValueError("a validation case's generic drive did not move: nothing to compare with")
         ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]
         ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
+        floor = all(
+            c[method]["min_clearance_m"] >= min(CLEARANCE_FLOOR_M, c[method]["demo_min_clearance_m"])
+            for c in cases.values()
+        )
         rows.append(
             {
                 "settings": cfg,
                 "mean_ratio": round(float(np.mean(ratios)), 4),
                 "ratios": [round(x, 3) for x in ratios],
                 "all_reached": ok,
+                "floor_kept": floor,
             }
         )
-        say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}")
+        say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}"
+            f"{'' if floor else ' (under the clearance floor)'}")  # fmt: skip
     shipped_cfg = {k: _shipped_value(k) for k in rows[0]["settings"]}
     best, chosen = choose_setting(rows, shipped_cfg, margin=margin)
     return {

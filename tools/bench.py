@@ -198,6 +198,16 @@ def _cell(rows: list[dict], method: str) -> str:
     return ("did not move" if d is None else f"{d:.3f}") + mark  # None: a path that ends at its start
 
 
+def _shipped_score(sel: dict) -> str:
+    """How the shipped setting of a selection scored: its mean ratio, or why it was not admissible."""
+    row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
+    if row is None:
+        return "the shipped setting is not in the grid"
+    if not (row["all_reached"] and row.get("floor_kept", True)):
+        return "the shipped setting failed a validation case"
+    return f"the shipped setting {row['mean_ratio']:.3f}"
+
+
 def transfer_markdown(result: dict) -> list[str]:
     """Tables of the transfer cases (test split only), the validation cases and the safety runs."""
     lines = []
@@ -230,7 +240,9 @@ def transfer_markdown(result: dict) -> list[str]:
                 f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"
             )
     for sel in result.get("transfer_selection") or []:
-        best = min(sel["rows"], key=lambda r: r["mean_ratio"] if r["all_reached"] else float("inf"))
+        # Admissible as choose_setting has it (older JSON has no floor_kept).
+        ok = [r for r in sel["rows"] if r["all_reached"] and r.get("floor_kept", True)]
+        best = min(ok, key=lambda r: r["mean_ratio"]) if ok else min(sel["rows"], key=lambda r: r["mean_ratio"])
         what = "feature bases" if "spec" in sel["selected"] else "hyperparameters"
         kept = sel.get("best", sel["selected"]) != sel["selected"]
         lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
@@ -238,7 +250,8 @@ def transfer_markdown(result: dict) -> list[str]:
                   f"field of {best['mean_ratio']:.3f}"
                   + (f"; the shipped {sel['selected']} ({sel['selected_mean_ratio']:.3f}) is within "
                      f"{sel['margin']:.0%} of it and is kept" if kept else "")
-                  + f"; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} the selected setting."]  # fmt: skip
+                  + f"; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} the selected setting"
+                  + ("." if sel["agrees"] else f" ({_shipped_score(sel)}).")]  # fmt: skip
     safety = result.get("profile_safety") or []
     if safety:
         lines += ["", "**Learned profiles on random start and goal pairs** (per scene and profile)", ""]

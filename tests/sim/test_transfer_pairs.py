@@ -43,6 +43,21 @@ def test_validation_cases_are_disjoint_from_test_cases():
     assert not any(load_scenario(f).scene in test_scenes for f in validation)
 
 
+def test_every_preference_is_validated_on_the_way_out_turned_and_back():
+    """The features model's validation covers what its test cases ask: the validation building
+    as trained, turned off the grid's axes, and driven back from the other end (as the test's
+    return trip), each with its own held-out drive."""
+    for name in PREFERENCES:
+        cases = [c for c in PAIRS[name].cases if c.split == "validation"]
+        out = [c for c in cases if c.variant == "validation"]
+        back = [c for c in cases if c.variant == "validation_reverse"]
+        assert len(out) == 1 and len(back) == 1, name
+        assert any(c.rotate_deg % 90 for c in cases), name
+        there, home = load_scenario(out[0].scenario), load_scenario(back[0].scenario)
+        assert there.scene == home.scene and home.heldout_demos, name
+        assert home.task.goal_xy_m != there.task.goal_xy_m and home.task.start_xy_m != there.task.start_xy_m, name
+
+
 def test_the_per_cell_profile_is_validated_on_return_trips_in_two_buildings():
     """The per-cell hyperparameters are chosen on validation buildings driven back: learned from
     one held-out drive, scored on a held-out drive of the same building from the other end."""
@@ -73,8 +88,8 @@ def test_the_new_model_keeps_the_preference_in_a_rotated_building(name):
     assert t["hausdorff_to_heldout_m"] <= g["hausdorff_to_heldout_m"]
 
 
-def _row(settings, mean_ratio, ok=True):
-    return {"settings": settings, "mean_ratio": mean_ratio, "all_reached": ok}
+def _row(settings, mean_ratio, ok=True, floor=True):
+    return {"settings": settings, "mean_ratio": mean_ratio, "all_reached": ok, "floor_kept": floor}
 
 
 def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
@@ -90,6 +105,10 @@ def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
     assert choose_setting(rows[1:], shipped, margin=0.5)[1]["settings"] == {"a": 2}
     with pytest.raises(ValueError, match="no setting"):
         choose_setting([_row({"a": 1}, 0.1, ok=False)], shipped, margin=0.02)
+    # Nor is one that brought the chair under the clearance floor, however close it came.
+    under = [_row({"a": 1}, 0.590, floor=False), _row({"a": 2}, 0.600), _row({"a": 3}, 0.1, floor=False)]
+    best, chosen = choose_setting(under, shipped, margin=0.5)
+    assert best["settings"] == chosen["settings"] == {"a": 2}
     # At the margin exactly it is kept; a NaN score is never admissible.
     edge = [_row({"a": 1}, 0.75), _row({"a": 2}, 0.5)]
     assert choose_setting(edge, shipped, margin=0.5)[1]["settings"] == shipped

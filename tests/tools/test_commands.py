@@ -104,7 +104,7 @@ def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
 
 def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     def row(settings, ratio):
-        return {"settings": settings, "mean_ratio": ratio, "ratios": [ratio], "all_reached": True}
+        return {"settings": settings, "mean_ratio": ratio, "ratios": [ratio], "all_reached": True, "floor_kept": True}
 
     kept = {"kind": "features", "rows": [row({"spec": "a"}, 0.604), row({"spec": "b"}, 0.601)],
             "best": {"spec": "b"}, "selected": {"spec": "a"}, "selected_mean_ratio": 0.604, "margin": 0.02,
@@ -123,7 +123,11 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     assert "\n".join(bench.transfer_markdown({"transfer_selection": [old]})).strip() == text.split("\n\n")[-1].strip()
     assert (
         "the best, {'smooth': 0.01}, has a mean ratio to the generic field of 0.372; the shipped defaults are NOT"
-        in text
+        " the selected setting (the shipped setting 0.511)." in text
+    )
+    failed = dict(rejected, rows=[dict(rejected["rows"][0], floor_kept=False), rejected["rows"][1]])
+    assert "(the shipped setting failed a validation case)." in "\n".join(
+        bench.transfer_markdown({"transfer_selection": [failed]})
     )
 
 
