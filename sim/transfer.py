@@ -40,7 +40,17 @@ from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
 from hfnav.sim.profile_safety import CLEARANCE_FLOOR_M
 
-__all__ = ["METHODS", "Case", "Pair", "bench_transfer", "choose_setting", "evaluate_pair", "fit_settings", "load_pairs"]
+__all__ = [
+    "METHODS",
+    "Case",
+    "Pair",
+    "admissible",
+    "bench_transfer",
+    "choose_setting",
+    "evaluate_pair",
+    "fit_settings",
+    "load_pairs",
+]
 
 PAIRS = Path(__file__).resolve().parent.parent / "scenarios" / "transfer" / "pairs.toml"
 METHODS = ("generic", "transfer", "transfer_axis", "maxent_irl", "cells", "cells_axis", "transfer_2demos")
@@ -291,16 +301,22 @@ def _shipped_value(key: str):
     return getattr(shipped, key)
 
 
+def admissible(row: dict) -> bool:
+    """Whether a sweep's row may be chosen: every validation drive reached its goal without a
+    collision and kept the clearance floor, with a finite score (a row from before the floor was
+    recorded has no ``floor_kept``)."""
+    return bool(row["all_reached"] and row.get("floor_kept", True) and math.isfinite(row["mean_ratio"]))
+
+
 def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[dict, dict]:
-    """The best row (lowest finite ``mean_ratio`` among the admissible: ``all_reached`` and
-    ``floor_kept``) and the chosen one: the ``shipped`` setting's row if it is admissible and its
-    mean ratio is at most ``1 + margin`` times the best's, else the best. ``ValueError`` if no row
-    is admissible."""
-    admissible = [r for r in rows if r["all_reached"] and r["floor_kept"] and math.isfinite(r["mean_ratio"])]
-    if not admissible:
+    """The best row (lowest ``mean_ratio`` among the :func:`admissible`) and the chosen one: the
+    ``shipped`` setting's row if it is admissible and its mean ratio is at most ``1 + margin``
+    times the best's, else the best. ``ValueError`` if no row is admissible."""
+    admissible_rows = [r for r in rows if admissible(r)]
+    if not admissible_rows:
         raise ValueError("no setting reached every validation goal without collision, keeping the clearance floor")
-    best = min(admissible, key=lambda r: r["mean_ratio"])
-    incumbent = next((r for r in admissible if r["settings"] == shipped), None)
+    best = min(admissible_rows, key=lambda r: r["mean_ratio"])
+    incumbent = next((r for r in admissible_rows if r["settings"] == shipped), None)
     keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
     return best, incumbent if keep else best
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hfnav.sim.transfer import admissible
 from hfnav.tools import bench_assist as assist
 from hfnav.tools import bench_floorplans as floorplans
 from hfnav.tools import bench_sections as sections
@@ -203,7 +204,7 @@ def _shipped_score(sel: dict) -> str:
     row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
     if row is None:
         return "the shipped setting is not in the grid"
-    if not (row["all_reached"] and row.get("floor_kept", True)):
+    if not admissible(row):
         return "the shipped setting failed a validation case"
     return f"the shipped setting {row['mean_ratio']:.3f}"
 
@@ -240,8 +241,7 @@ def transfer_markdown(result: dict) -> list[str]:
                 f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"
             )
     for sel in result.get("transfer_selection") or []:
-        # Admissible as choose_setting has it (older JSON has no floor_kept).
-        ok = [r for r in sel["rows"] if r["all_reached"] and r.get("floor_kept", True)]
+        ok = [r for r in sel["rows"] if admissible(r)]
         best = min(ok, key=lambda r: r["mean_ratio"]) if ok else min(sel["rows"], key=lambda r: r["mean_ratio"])
         what = "feature bases" if "spec" in sel["selected"] else "hyperparameters"
         kept = sel.get("best", sel["selected"]) != sel["selected"]
