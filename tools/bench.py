@@ -216,7 +216,7 @@ def transfer_markdown(result: dict) -> list[str]:
     methods = ("generic", "transfer", "transfer_2demos", "transfer_axis", "maxent_irl", "cells", "cells_axis")
     for split, title in (
         ("test", "Transfer, test cases"),
-        ("validation", "Transfer, validation cases (they chose the hyperparameters)"),
+        ("validation", "Transfer, validation cases (the hyperparameter sweeps score these)"),
     ):
         cases: dict = {}
         for r in rows:
