@@ -16,9 +16,15 @@ import numpy as np
 from hfnav.planner.field import solve_field
 from hfnav.planner.travel import travel_frame
 
-__all__ = ["CLEARANCE_FLOOR_M", "profile_safety", "random_pairs"]
+__all__ = ["CLEARANCE_FLOOR_M", "clearance_floor_m", "profile_safety", "random_pairs"]
 
 CLEARANCE_FLOOR_M = 0.10
+
+
+def clearance_floor_m(demo_min_clearance_m: float) -> float:
+    """The footprint clearance (m) a learned field must keep: ``CLEARANCE_FLOOR_M``, or the
+    demonstration's own minimum if that is lower."""
+    return min(CLEARANCE_FLOOR_M, demo_min_clearance_m)
 
 
 def random_pairs(problem, n: int, rng: np.random.Generator, *, min_separation_m: float = 3.0):
@@ -67,7 +73,7 @@ def profile_safety(
                 s["reached"] += int(ep.reached_goal and ep.collisions == 0)
                 s["collisions"] += ep.collisions
                 s["min"] = min(s["min"], ep.min_clearance_m)
-                floor = min(CLEARANCE_FLOOR_M, applicable[label][2]) if label in applicable else 0.0
+                floor = clearance_floor_m(applicable[label][2]) if label in applicable else 0.0
                 if label != "generic" and ep.min_clearance_m < floor and base.min_clearance_m > ep.min_clearance_m:
                     s["violations"] += 1
         for label, s in stats.items():

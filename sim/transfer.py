@@ -38,7 +38,7 @@ from hfnav.planner.policy import validity
 from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
-from hfnav.sim.profile_safety import CLEARANCE_FLOOR_M
+from hfnav.sim.profile_safety import clearance_floor_m
 
 __all__ = [
     "METHODS",
@@ -354,8 +354,7 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
         ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]
         ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
         floor = all(
-            c[method]["min_clearance_m"] >= min(CLEARANCE_FLOOR_M, c[method]["demo_min_clearance_m"])
-            for c in cases.values()
+            c[method]["min_clearance_m"] >= clearance_floor_m(c[method]["demo_min_clearance_m"]) for c in cases.values()
         )
         rows.append(
             {
