@@ -128,7 +128,6 @@ import numpy as np
 
 from hfnav.planner.places import route_directions
 from hfnav.planner.policy import UnreachableError, descent_directions
-from hfnav.planner.travel import travel_frame
 from hfnav.sim.controller import (
     PathTracker,
     check_clearance,
@@ -534,9 +533,7 @@ def candidate_fields(problem, profile=None, *, source: str = "profile") -> tuple
         goal = problem.with_goal(xy).goal
         params = None
         if profile is not None:
-            params = profile.params_for(
-                problem.cspace, goal, source=source, direction=travel_frame(problem.cspace.occupied, goal)
-            )
+            params = problem.profile_params(profile, goal, source=source)
         fields.append(solve_field(problem.cspace.occupied, goal, params))
     return goals, fields
 

@@ -35,8 +35,8 @@ import numpy as np
 from hfnav.planner.metrics import hausdorff
 from hfnav.sim.assist import AssistSettings, build_assistant
 from hfnav.sim.demo_csv import TickRecorder
+from hfnav.sim.profile_safety import footprint_clearance_m
 from hfnav.sim.teleop import teleop
-from hfnav.sim.transfer import footprint_clearance_m
 from hfnav.sim.users import make_user
 
 __all__ = ["CONDITIONS", "drive_simulated", "evaluate_users", "summarize"]
@@ -99,14 +99,13 @@ def evaluate_users(
     start is scored against ``demo_xy_m`` when given. ``blend-learned`` needs ``profile``.
     ``keep_paths`` keeps each driven path (n, 2) in its row as ``xy_m``."""
     from hfnav.planner.field import solve_field
-    from hfnav.planner.travel import travel_frame
 
     base = settings or AssistSettings()
     occ, goal = problem.cspace.occupied, problem.goal
     # The driver drives their own way: their learned profile's field where there is one.
     way = solve_field(occ, goal)
     if profile is not None:
-        way = solve_field(occ, goal, profile.params_for(problem.cspace, goal, direction=travel_frame(occ, goal)))
+        way = solve_field(occ, goal, problem.profile_params(profile, goal))
     timeout_s = float(timeout_s or problem.scenario.task.timeout_s)
     assisted = {"ideal": ("off", None), "unassisted": ("off", None)}
     for cond in conditions:

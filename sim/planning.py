@@ -74,6 +74,20 @@ class PlanningProblem:
         reach = 2.0 * float(np.hypot(self.scenario.chair.length_m, self.scenario.chair.width_m))
         return self.obstacles.cell_distance_m(self.grid, max_distance_m=reach)
 
+    def profile_params(
+        self, profile, goal: np.ndarray | None = None, *, source: str = "profile", direction: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Eq. 2's parameters (3, rows, cols) that ``profile`` (:class:`hfnav.planner.profile.Profile`)
+        gives this problem's C-space toward ``goal`` (rows, cols) bool, its own goals by default.
+        ``direction`` (2, rows, cols) is the travel frame toward that goal when the caller has it
+        (:func:`hfnav.planner.travel.travel_frame`, computed here otherwise). Raises ProfileError
+        naming ``source`` for a profile that does not fit."""
+        from hfnav.planner.travel import travel_frame
+
+        goal = self.goal if goal is None else goal
+        direction = travel_frame(self.cspace.occupied, goal) if direction is None else direction
+        return profile.params_for(self.cspace, goal, source=source, direction=direction)
+
     @property
     def resolution_m(self) -> float:
         return self.grid.resolution_m

@@ -16,7 +16,13 @@ import numpy as np
 from hfnav.planner.field import solve_field
 from hfnav.planner.travel import travel_frame
 
-__all__ = ["CLEARANCE_FLOOR_M", "clearance_floor_m", "profile_safety", "random_pairs"]
+__all__ = [
+    "CLEARANCE_FLOOR_M",
+    "clearance_floor_m",
+    "footprint_clearance_m",
+    "profile_safety",
+    "random_pairs",
+]
 
 CLEARANCE_FLOOR_M = 0.10
 
@@ -25,6 +31,21 @@ def clearance_floor_m(demo_min_clearance_m: float) -> float:
     """The footprint clearance (m) a learned field must keep: ``CLEARANCE_FLOOR_M``, or the
     demonstration's own minimum if that is lower."""
     return min(CLEARANCE_FLOOR_M, demo_min_clearance_m)
+
+
+def footprint_clearance_m(problem, xy_m: np.ndarray, yaw_rad: np.ndarray) -> float:
+    """Smallest footprint clearance (m) of the chair along poses (n, 2), (n,) on a problem's grid."""
+    from hfnav.sim.controller import footprint_offsets_m, obstacle_clearance
+
+    chair = problem.scenario.chair
+    clearance = obstacle_clearance(problem.grid, border=problem.scenario.grid_only, geometry=problem.obstacles)
+    offsets = footprint_offsets_m(chair.length_m, chair.width_m)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    pts = xy_m[:, None, :] + np.stack(
+        [c[:, None] * offsets[None, :, 0] - s[:, None] * offsets[None, :, 1],
+         s[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]], axis=-1,
+    )  # fmt: skip
+    return float(clearance(pts.reshape(-1, 2)).min())
 
 
 def random_pairs(problem, n: int, rng: np.random.Generator, *, min_separation_m: float = 3.0):
@@ -65,7 +86,7 @@ def profile_safety(
             base = run_episode(target, generic, label="generic", start_xy_m=xy, start_yaw_rad=yaw)
             results = {"generic": base}
             for label, (profile, _, _) in applicable.items():
-                params = profile.params_for(target.cspace, target.goal, direction=frame)
+                params = target.profile_params(profile, direction=frame)
                 field = solve_field(target.cspace.occupied, target.goal, params)
                 results[label] = run_episode(target, field, label=label, start_xy_m=xy, start_yaw_rad=yaw)
             for label, ep in results.items():

@@ -43,7 +43,7 @@ def _field(scenario_path: str, kind: str):
         demos = load_demos(problem)
         if not demos:
             raise ValueError(f"{scenario_path}: no demonstrations to learn the 'learned' field from")
-        params = learn_profile([(problem, demos)], "cells").profile.params_for(problem.cspace, problem.goal)
+        params = problem.profile_params(learn_profile([(problem, demos)], "cells").profile)
     return solve_field(problem.cspace.occupied, problem.goal, params)
 
 

@@ -38,7 +38,7 @@ from hfnav.planner.policy import validity
 from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
-from hfnav.sim.profile_safety import clearance_floor_m
+from hfnav.sim.profile_safety import clearance_floor_m, footprint_clearance_m
 
 __all__ = [
     "METHODS",
@@ -86,21 +86,6 @@ def load_pairs(path: str | Path = PAIRS) -> list[Pair]:
         second = (path.parent / p["second"]).resolve() if "second" in p else None
         pairs.append(Pair(p["name"], (path.parent / p["train"]).resolve(), cases, p.get("train_role", "train"), second))
     return pairs
-
-
-def footprint_clearance_m(problem, xy_m: np.ndarray, yaw_rad: np.ndarray) -> float:
-    """Smallest footprint clearance (m) of the chair along poses (n, 2), (n,) on a problem's grid."""
-    from hfnav.sim.controller import footprint_offsets_m, obstacle_clearance
-
-    chair = problem.scenario.chair
-    clearance = obstacle_clearance(problem.grid, border=problem.scenario.grid_only, geometry=problem.obstacles)
-    offsets = footprint_offsets_m(chair.length_m, chair.width_m)
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    pts = xy_m[:, None, :] + np.stack(
-        [c[:, None] * offsets[None, :, 0] - s[:, None] * offsets[None, :, 1],
-         s[:, None] * offsets[None, :, 0] + c[:, None] * offsets[None, :, 1]], axis=-1,
-    )  # fmt: skip
-    return float(clearance(pts.reshape(-1, 2)).min())
 
 
 def irl_planner(model, problem):
@@ -204,7 +189,7 @@ def evaluate_pair(
                 thing, learn_s = learned.get(method, (None, None))
                 planner, field = None, generic
                 if method in _PROFILE_OF or method == "transfer_2demos":
-                    params = thing.params_for(b.cspace, b.goal, direction=direction)
+                    params = b.profile_params(thing, direction=direction)
                     field = solve_field(b.cspace.occupied, b.goal, params)
                 elif method == "maxent_irl":
                     planner = irl_planner(thing, b)

@@ -322,9 +322,8 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
     """Every shipped profile on seeded random start and goal pairs of every shipped scene."""
     from hfnav.sim.learning import learn_profile, load_demos
     from hfnav.sim.planning import build_problem
-    from hfnav.sim.profile_safety import profile_safety
+    from hfnav.sim.profile_safety import footprint_clearance_m, profile_safety
     from hfnav.sim.scenario import load_scenario
-    from hfnav.sim.transfer import footprint_clearance_m
 
     names = ("office",) if quick else ("apartment", "office", "lounge", "gallery", "sandbox")
     scenes, profiles = {}, {}

@@ -17,7 +17,6 @@ from hfnav.planner.field import solve_field
 from hfnav.planner.grid import save_ros_map
 from hfnav.planner.policy import descent_directions, validity
 from hfnav.planner.profile import load_profile
-from hfnav.planner.travel import travel_frame
 from hfnav.sim.episode import plan_path_xy_m, run_episode
 from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
@@ -107,12 +106,7 @@ def _main(args) -> int:
             learned = learn_with_progress([(problem, demos)], args)
             profile = learned.profile
         if profile is not None:
-            params = profile.params_for(
-                problem.cspace,
-                problem.goal,
-                source=str(args.profile or scenario.path),
-                direction=travel_frame(problem.cspace.occupied, problem.goal),
-            )
+            params = problem.profile_params(profile, source=str(args.profile or scenario.path))
             label = "transfer" if args.profile and profile.kind.startswith("features") else "learned"
             fields[label] = solve_field(problem.cspace.occupied, problem.goal, params)
         start_xy, start_yaw = _start(problem, demos)
