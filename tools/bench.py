@@ -226,19 +226,28 @@ def transfer_markdown(result: dict) -> list[str]:
             continue
         lines += [
             "",
-            f"**{title}** (Hausdorff distance in metres of the driven path to the held-out demonstration)",
+            f"**{title}** (Hausdorff distance in metres of the driven path to the held-out demonstration; "
+            "the mean deviation, the mean distance from the driven path to the demonstration, as the ratio of "
+            "the new model's to the generic field's)",
             "",
         ]
-        lines += ["| pair | variant | " + " | ".join(methods) + " | transfer / generic | transfer clearance (demo) m |"]
-        lines += ["|---|---|" + "---:|" * (len(methods) + 2)]
+        lines += [
+            "| pair | variant | " + " | ".join(methods)
+            + " | transfer / generic | mean deviation transfer / generic | transfer clearance (demo) m |"
+        ]  # fmt: skip
+        lines += ["|---|---|" + "---:|" * (len(methods) + 3)]
         for (pair, variant), rs in cases.items():
             g = next(r for r in rs if r["method"] == "generic")
             t = next((r for r in rs if r["method"] == "transfer"), None)
             dt, dg = (None, None) if t is None else (t["hausdorff_to_heldout_m"], g["hausdorff_to_heldout_m"])
             ratio = "" if dt is None or not dg else f"{dt / dg:.2f}"
+            mt, mg = (None, None) if t is None else (t.get("mean_deviation_m"), g.get("mean_deviation_m"))
+            mean_ratio = "" if mt is None or not mg else f"{mt / mg:.2f}"
             clear = "" if t is None else f"{t['min_clearance_m']:.2f} ({t['demo_min_clearance_m']:.2f})"
             lines.append(
-                f"| {pair} | {variant} | " + " | ".join(_cell(rs, m) for m in methods) + f" | {ratio} | {clear} |"
+                f"| {pair} | {variant} | "
+                + " | ".join(_cell(rs, m) for m in methods)
+                + f" | {ratio} | {mean_ratio} | {clear} |"
             )
     for sel in result.get("transfer_selection") or []:
         ok = [r for r in sel["rows"] if admissible(r)]

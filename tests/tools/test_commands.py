@@ -85,7 +85,8 @@ def test_bench_sections_draw_from_the_seed(monkeypatch):
 def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
     def row(method, d, reached=True):
         return {"pair": "p", "variant": "reverse", "split": "test", "method": method, "reached_goal": reached,
-                "collisions": 0, "hausdorff_to_heldout_m": d, "min_clearance_m": 0.2, "demo_min_clearance_m": 0.1}  # fmt: skip
+                "collisions": 0, "hausdorff_to_heldout_m": d, "mean_deviation_m": None if d is None else d / 4,
+                "min_clearance_m": 0.2, "demo_min_clearance_m": 0.1}  # fmt: skip
 
     rows = [
         row("generic", 0.5),
@@ -95,11 +96,11 @@ def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
     ]
     table = [line for line in bench.transfer_markdown({"transfer": rows}) if line.startswith("| p |")]
     assert table == [
-        "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.20 (0.10) |"
+        "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.50 | 0.20 (0.10) |"
     ]
     still = [row("generic", 0.5), row("transfer", None, False)]  # no ratio for a drive that never moved
     table = [line for line in bench.transfer_markdown({"transfer": still}) if line.startswith("| p |")]
-    assert table == ["| p | reverse | 0.500 | did not move (failed) |  |  |  |  |  |  | 0.20 (0.10) |"]
+    assert table == ["| p | reverse | 0.500 | did not move (failed) |  |  |  |  |  |  |  | 0.20 (0.10) |"]
 
 
 def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
