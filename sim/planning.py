@@ -80,12 +80,9 @@ class PlanningProblem:
         """Eq. 2's parameters (3, rows, cols) that ``profile`` (:class:`hfnav.planner.profile.Profile`)
         gives this problem's C-space toward ``goal`` (rows, cols) bool, its own goals by default.
         ``direction`` (2, rows, cols) is the travel frame toward that goal when the caller has it
-        (:func:`hfnav.planner.travel.travel_frame`, computed here otherwise). Raises ProfileError
-        naming ``source`` for a profile that does not fit."""
-        from hfnav.planner.travel import travel_frame
-
+        (:func:`hfnav.planner.travel.travel_frame`; computed only for the kinds that use one
+        otherwise). Raises ProfileError naming ``source`` for a profile that does not fit."""
         goal = self.goal if goal is None else goal
-        direction = travel_frame(self.cspace.occupied, goal) if direction is None else direction
         return profile.params_for(self.cspace, goal, source=source, direction=direction)
 
     @property
