@@ -89,7 +89,18 @@ class TravelFitSettings:
         near a fit that a strong penalty swamps it; the weights above are scaled to it (all four
         chosen together on the validation cases).
     learn : LearnSettings
-        Optimiser, budgets and stopping rule.
+        The features fit's optimiser, budgets and stopping rule: run to convergence (the best
+        loss improving by less than 1e-7 relative over 100 evaluations, under an evaluation
+        budget and a wall-time one of an hour that does not bind), so that the fit does
+        not depend on rounding, and with it on the machine. A looser rule (1e-4 over 25) stopped
+        the keep-right fit at 173 or about 290 evaluations on 1e-12 relative noise in its
+        features, and its drive 0.3 m apart; this one ends 1e-12 noise in the targets within
+        1e-6 (keep right) to 6e-5 (wall following) of the same weights.
+    cells_learn : LearnSettings
+        The per-cell fit's: the looser rule and a budget of 300. It has a drift per free cell,
+        and on the lounge it is still improving after 3000 evaluations, where L-BFGS's line
+        search may end it early at points that depend on rounding, so its result there depends
+        on the machine (README, "Known limitations").
     """
 
     l2: float = 1e-4
@@ -101,6 +112,11 @@ class TravelFitSettings:
     power: float = 3.0
     spec: TravelSpec = field(default_factory=TravelSpec)
     learn: LearnSettings = field(
+        default_factory=lambda: LearnSettings(
+            threshold=0.0, max_evaluations=3000, max_seconds=3600.0, stall_window=100, stall_rtol=1e-7
+        )
+    )
+    cells_learn: LearnSettings = field(
         default_factory=lambda: LearnSettings(threshold=0.0, max_evaluations=300, stall_window=25, stall_rtol=1e-4)
     )
 
@@ -346,4 +362,4 @@ def fit_travel_cells(
 ) -> TravelFit:
     """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it."""
     settings = settings or TravelFitSettings()
-    return _fit(cells_objective(scenes, settings=settings), settings.learn, progress)
+    return _fit(cells_objective(scenes, settings=settings), settings.cells_learn, progress)

@@ -325,15 +325,19 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
         raise ValueError("every setting of a grid must name the same hyperparameters")
     method = "transfer" if kind == "features" else "cells"
     pairs = [p for p in load_pairs() if (p.train_role != "train") == (kind == "cells")]
+    # The generic field's drives do not depend on the setting: driven once.
+    generic = {
+        (r["pair"], r["variant"]): r
+        for pair in pairs
+        for r in evaluate_pair(pair, methods=("generic",), splits=("validation",))
+    }
     rows = []
     for cfg in grid:
         travel, sup = fit_settings(cfg)
-        cases: dict = {}
+        cases = {key: {"generic": r} for key, r in generic.items()}
         for pair in pairs:
-            for r in evaluate_pair(
-                pair, methods=("generic", method), splits=("validation",), travel=travel, supervision=sup
-            ):
-                cases.setdefault((r["pair"], r["variant"]), {})[r["method"]] = r
+            for r in evaluate_pair(pair, methods=(method,), splits=("validation",), travel=travel, supervision=sup):
+                cases[(r["pair"], r["variant"])][method] = r
         if any(c["generic"]["hausdorff_to_heldout_m"] is None for c in cases.values()):
             raise ValueError("a validation case's generic drive did not move: nothing to compare with")
         ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]

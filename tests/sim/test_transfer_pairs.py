@@ -144,3 +144,31 @@ def test_grid_settings_become_fit_settings_with_the_rest_shipped():
     travel, sup = fit_settings({"l2": 1e-3, "radius_cell": 2.0})
     assert travel.l2 == 1e-3 and travel.spec == shipped.spec and sup.radius_cell == 2.0
     assert len({TravelSpec(**kw) for kw in SPEC_VARIANTS.values()}) == len(SPEC_VARIANTS)
+
+
+@pytest.mark.slow
+def test_the_features_fit_does_not_depend_on_rounding(rng):
+    """The shipped stopping rule runs the keep-right fit to convergence: 1e-12 relative noise on its
+    targets (rounding, as another CPU's vector kernels give) ends at the same weights to 1e-4
+    relative. The earlier rule (1e-4 over 25 evaluations) stopped that fit at 173 or about 290
+    evaluations on such noise, and its drive 0.3 m apart."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings, TravelScene, fit_travel_model
+    from hfnav.sim.learning import load_demos, supervision_for
+    from hfnav.sim.planning import build_problem
+
+    problem = build_problem(load_scenario(PAIRS["keep_right"].train))
+    sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
+    weights = []
+    for noise in (0.0, 1e-12):
+        direction = sup.direction * (1.0 + noise * rng.standard_normal(sup.direction.shape))
+        scene = TravelScene(
+            problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
+        )
+        fit = fit_travel_model([scene], settings=TravelFitSettings())
+        assert fit.stop_reason == "stalled"
+        weights.append(np.concatenate([fit.profile.fwd, fit.profile.lat, fit.profile.chiral]))
+    assert np.max(np.abs(weights[1] - weights[0])) <= 1e-4 * np.max(np.abs(weights[0]))
