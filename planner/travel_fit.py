@@ -95,12 +95,12 @@ class TravelFitSettings:
         not depend on rounding, and with it on the machine. A looser rule (1e-4 over 25) stopped
         the keep-right fit at 173 or about 290 evaluations on 1e-12 relative noise in its
         features, and its drive 0.3 m apart; this one ends 1e-12 noise in the targets within
-        1e-6 (keep right) to 6e-5 (wall following) of the same weights.
+        5e-7 (keep right) to 5.5e-5 (wall following) of the same weights.
     cells_learn : LearnSettings
         The per-cell fit's: the looser rule and a budget of 300. It has a drift per free cell,
-        and on the lounge it is still improving after 3000 evaluations, where L-BFGS's line
-        search may end it early at points that depend on rounding, so its result there depends
-        on the machine (README, "Known limitations").
+        and on lounge_v it is still improving after 3000 evaluations, and 1e-12 noise ends it
+        (by this rule, or run on, by L-BFGS's line search) at points and losses that differ, so
+        its result there depends on the machine (README, "Known limitations").
     """
 
     l2: float = 1e-4

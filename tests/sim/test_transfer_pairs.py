@@ -151,7 +151,7 @@ def test_the_features_fit_does_not_depend_on_rounding(rng):
     """The shipped stopping rule runs the keep-right fit to convergence: 1e-12 relative noise on its
     targets (rounding, as another CPU's vector kernels give) ends at the same weights to 1e-4
     relative. The earlier rule (1e-4 over 25 evaluations) stopped that fit at 173 or about 290
-    evaluations on such noise, and its drive 0.3 m apart."""
+    evaluations on 1e-12 noise in its features, and its drive 0.3 m apart."""
     from dataclasses import replace
 
     import numpy as np
