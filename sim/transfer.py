@@ -243,11 +243,11 @@ def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), dri
 
 # -- choosing the hyperparameters, on validation cases only --------------------------------------
 
-# The last of the two sweeps that chose the shipped settings (README "Transfer"): an earlier sweep
+# The last of the two sweeps that chose the shipped weights (README "Transfer"): an earlier sweep
 # over l2 (1e-4 to 1e-2), chiral_l2 (1e-4 to 1e-1), power (1, 3) and the tube (2, 4 cells) picked
-# power 3 and a 4-cell tube; this one adds the background weight.
+# power 3; this one adds the background weight. The tube has its own sweep (TUBE_GRID).
 FEATURE_GRID = tuple(
-    {"l2": l2, "chiral_l2": c, "background": bg, "power": 3.0, "radius_cell": 4.0}
+    {"l2": l2, "chiral_l2": c, "background": bg, "power": 3.0}
     for bg in (0.0, 0.1, 0.3, 1.0)
     for l2, c in ((1e-4, 1e-2), (1e-3, 1e-2), (1e-4, 1e-1), (1e-3, 1e-1))
 )
@@ -265,22 +265,25 @@ SPEC_VARIANTS = {
     "goal centres from 0.3 m": {"goal_centres_m": (0.3, 0.8, 1.5, 3.0, 5.0)},
 }
 SPEC_GRID = tuple({"spec": name} for name in SPEC_VARIANTS)
+# The supervision tube the features model is fitted on: its radius (cells) and its pull back onto
+# the demonstration (per cell of offset), with the fit's weights and bases shipped.
+TUBE_GRID = tuple({"radius_cell": r, "pull": p} for r in (2.0, 3.0, 4.0, 6.0) for p in (0.25, 0.5, 1.0))
 
 
 def fit_settings(cfg: dict):
     """The fit and supervision settings of one grid setting: the shipped ones with ``cfg``'s
-    values (``radius_cell`` is the tube's, ``spec`` names one of ``SPEC_VARIANTS``)."""
-    fit = {k: v for k, v in cfg.items() if k not in ("radius_cell", "spec")}
+    values (``radius_cell`` and ``pull`` are the tube's, ``spec`` names one of ``SPEC_VARIANTS``)."""
+    tube = {k: cfg[k] for k in ("radius_cell", "pull") if k in cfg}
+    fit = {k: v for k, v in cfg.items() if k not in (*tube, "spec")}
     if "spec" in cfg:
         fit["spec"] = TravelSpec(**SPEC_VARIANTS[cfg["spec"]])
-    sup = replace(TRAVEL_SUPERVISION, radius_cell=cfg.get("radius_cell", TRAVEL_SUPERVISION.radius_cell))
-    return replace(TravelFitSettings(), **fit), sup
+    return replace(TravelFitSettings(), **fit), replace(TRAVEL_SUPERVISION, **tube)
 
 
 def _shipped_value(key: str):
     shipped = TravelFitSettings()
-    if key == "radius_cell":
-        return TRAVEL_SUPERVISION.radius_cell
+    if key in ("radius_cell", "pull"):
+        return getattr(TRAVEL_SUPERVISION, key)
     if key == "spec":
         return next((n for n, kw in SPEC_VARIANTS.items() if TravelSpec(**kw) == shipped.spec), "other")
     return getattr(shipped, key)
@@ -319,7 +322,7 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
     exceeds the best's by more than ``margin`` (relative): a sweep's best among many settings on a
     few cases beats the incumbent by small amounts by chance alone. ``kind`` is "features" (the transfer
     model, on the preferences' validation cases; default grid ``FEATURE_GRID``, or ``SPEC_GRID``
-    for its bases) or "cells" (the per-cell profile, on its own validation pair)."""
+    for its bases, ``TUBE_GRID`` for its supervision tube) or "cells" (the per-cell profile, on its own validation pair)."""
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
     if len({frozenset(cfg) for cfg in grid}) != 1:
         raise ValueError("every setting of a grid must name the same hyperparameters")

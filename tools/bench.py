@@ -252,7 +252,8 @@ def transfer_markdown(result: dict) -> list[str]:
     for sel in result.get("transfer_selection") or []:
         ok = [r for r in sel["rows"] if admissible(r)]
         best = min(ok, key=lambda r: r["mean_ratio"]) if ok else min(sel["rows"], key=lambda r: r["mean_ratio"])
-        what = "feature bases" if "spec" in sel["selected"] else "hyperparameters"
+        named = (("spec", "feature bases"), ("pull", "supervision tube"))
+        what = next((name for key, name in named if key in sel["selected"]), "hyperparameters")
         kept = sel.get("best", sel["selected"]) != sel["selected"]
         lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
                   f"{len(sel['rows'])} settings tried; the best, {best['settings']}, has a mean ratio to the generic "

@@ -372,14 +372,15 @@ def transfer_figure(path, pair: str = "keep_right", variants=("reverse", "rot30"
 
 def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     """How the shipped transfer hyperparameters were chosen, re-run: every setting of the grids in
-    ``sim/transfer.py`` on the validation cases only: the features model's weights, then its bases,
-    and the per-cell profile's (full bench only: about 40 minutes)."""
+    ``sim/transfer.py`` on the validation cases only: the features model's weights, its bases and
+    its supervision tube, and the per-cell profile's (full bench only: about an hour)."""
     if quick:
         return []
-    from hfnav.sim.transfer import SPEC_GRID, select_hyperparameters
+    from hfnav.sim.transfer import SPEC_GRID, TUBE_GRID, select_hyperparameters
 
     return [
         select_hyperparameters("features", say=say),
         select_hyperparameters("features", SPEC_GRID, say=say),
+        select_hyperparameters("features", TUBE_GRID, say=say),
         select_hyperparameters("cells", say=say),
     ]

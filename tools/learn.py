@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from hfnav.planner.profile import KINDS, save_profile
-from hfnav.planner.travel_fit import TRAVEL_SUPERVISION
+from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
 from hfnav.sim.learning import Demonstration, Learned, check_reaches_goal, learn_profile, load_demos
 from hfnav.sim.planning import PlanningProblem, build_problem
 from hfnav.sim.scenario import load_scenario
@@ -90,21 +90,43 @@ def _overrides(args, problem: PlanningProblem) -> dict:
     method = args.method or spec.method
     base = spec.supervision if args.model == "cells-axis" else TRAVEL_SUPERVISION
     sup = replace(base, mode=args.supervision) if args.supervision else None
-    overrides = {"max_evaluations": args.max_evaluations, "max_seconds": args.max_seconds}
-    settings = replace(spec.settings, **{k: v for k, v in overrides.items() if v is not None})
+    budgets = {
+        k: v
+        for k, v in {"max_evaluations": args.max_evaluations, "max_seconds": args.max_seconds}.items()
+        if v is not None
+    }
+    if budgets and args.model == "features-axis":
+        raise InputError("--max-evaluations and --max-seconds do not apply to --model features-axis (a fixed baseline)")
+    settings = replace(spec.settings, **budgets)
     if method == "paper":
         settings = replace(settings, optimizer="gd")
-    return {
+    out = {
         "method": method,
         "supervision": sup or (spec.supervision if args.model == "cells-axis" else None),
         "settings": settings,
     }
+    if args.model in ("features", "cells"):
+        # The direction-aware fits have their own optimiser settings; the budgets apply to them.
+        travel = TravelFitSettings()
+        name = _FIT_SETTINGS[args.model]
+        out["travel"] = replace(travel, **{name: replace(getattr(travel, name), **budgets)})
+    return out
+
+
+_FIT_SETTINGS = {"features": "learn", "cells": "cells_learn"}  # the TravelFitSettings field of each kind
+
+
+def _budget(kw: dict, model: str) -> int:
+    """The evaluation budget the fit of ``model`` runs under, for the progress bar."""
+    if "travel" in kw:
+        return getattr(kw["travel"], _FIT_SETTINGS[model]).max_evaluations
+    return kw["settings"].max_evaluations
 
 
 def learn_with_progress(items: list[tuple[PlanningProblem, list[Demonstration]]], args) -> Learned:
     """:func:`learn_profile` with a progress bar and the command line's settings."""
     kw = _overrides(args, items[0][0])
-    bar = Progress(f"learning ({args.model})", kw["settings"].max_evaluations)
+    bar = Progress(f"learning ({args.model})", _budget(kw, args.model))
     try:
         return learn_profile(items, args.model, progress=lambda n, e: bar.update(n, f"error {e:.3g}"), **kw)
     finally:

@@ -8,6 +8,7 @@ from hfnav.sim.transfer import (
     FEATURE_GRID,
     SPEC_GRID,
     SPEC_VARIANTS,
+    TUBE_GRID,
     choose_setting,
     evaluate_pair,
     fit_settings,
@@ -124,10 +125,10 @@ def test_the_shipped_bases_are_named_among_the_variants():
     from hfnav.sim.transfer import _shipped_value
 
     assert _shipped_value("spec") == next(iter(SPEC_VARIANTS))
-    assert _shipped_value("radius_cell") == 4.0
+    assert (_shipped_value("radius_cell"), _shipped_value("pull")) == (4.0, 0.5)
     assert _shipped_value("cell_l2") == 10.0 and _shipped_value("smooth") == 0.1
     # Every sweep's grid holds its shipped setting, so the selection can keep it or say it lost.
-    for grid in (CELLS_GRID, FEATURE_GRID, SPEC_GRID):
+    for grid in (CELLS_GRID, FEATURE_GRID, SPEC_GRID, TUBE_GRID):
         assert {k: _shipped_value(k) for k in grid[0]} in grid
 
 
@@ -143,6 +144,9 @@ def test_grid_settings_become_fit_settings_with_the_rest_shipped():
     assert fit_settings({"spec": next(iter(SPEC_VARIANTS))})[0] == shipped  # the first variant is the default
     travel, sup = fit_settings({"l2": 1e-3, "radius_cell": 2.0})
     assert travel.l2 == 1e-3 and travel.spec == shipped.spec and sup.radius_cell == 2.0
+    assert sup.pull == TRAVEL_SUPERVISION.pull
+    travel, sup = fit_settings({"radius_cell": 6.0, "pull": 0.25})
+    assert travel == shipped and (sup.radius_cell, sup.pull, sup.mode) == (6.0, 0.25, TRAVEL_SUPERVISION.mode)
     assert len({TravelSpec(**kw) for kw in SPEC_VARIANTS.values()}) == len(SPEC_VARIANTS)
 
 

@@ -130,6 +130,10 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     assert "(the shipped setting failed a validation case)." in "\n".join(
         bench.transfer_markdown({"transfer_selection": [failed]})
     )
+    tube = dict(kept, rows=[row({"radius_cell": 4.0, "pull": 0.5}, 0.6)], selected={"radius_cell": 4.0, "pull": 0.5})
+    assert "**The supervision tube of the features model" in "\n".join(
+        bench.transfer_markdown({"transfer_selection": [tube]})
+    )
 
 
 GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
@@ -161,6 +165,22 @@ def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
 
         prof = load_profile(out)
         assert prof.kind == model and len(prof.provenance["demonstrations"]) == 2
+
+
+def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
+    """--max-evaluations stops the direction-aware fits too (they have their own optimiser
+    settings), and the axis-bound baseline, which has no such budget, refuses it."""
+    there, back = _tiny_pair(tmp_path)
+    for model in ("features", "cells", "cells-axis"):
+        proc = hfnav("learn", there, "--model", model, "--max-evaluations", "2", "--out", tmp_path / "p.npz",
+                     "--force", "--json")  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        info = json.loads(proc.stdout)
+        assert info["evaluations"] <= 2 and info["stop_reason"] in ("evaluations", "threshold"), (model, info)
+    out = tmp_path / "axis.npz"
+    proc = hfnav("learn", there, "--model", "features-axis", "--max-seconds", "5", "--out", out)
+    assert_bad_input(proc, "--max-evaluations and --max-seconds do not apply")
+    assert not out.exists()
 
 
 def test_a_per_cell_profile_refuses_scenarios_of_different_maps(tmp_path):
