@@ -170,7 +170,7 @@ def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
 def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
     """--max-evaluations stops the direction-aware fits too (they have their own optimiser
     settings), and the axis-bound baseline, which has no such budget, refuses it."""
-    there, back = _tiny_pair(tmp_path)
+    there, _ = _tiny_pair(tmp_path)
     for model in ("features", "cells", "cells-axis"):
         proc = hfnav("learn", there, "--model", model, "--max-evaluations", "2", "--out", tmp_path / "p.npz",
                      "--force", "--json")  # fmt: skip
