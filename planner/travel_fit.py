@@ -245,12 +245,14 @@ def _fit(objective: TravelObjective, settings: LearnSettings, progress) -> Trave
     theta = recorder.minimize(objective.value_and_grad, np.zeros(objective.n_params))
     profile = objective.profile(theta)
     loss, _, ang = recorder.best
+    reason = recorder.reason
+    if reason.startswith("lbfgs"):
+        # With ftol = gtol = 0, L-BFGS stops by itself only where its line search finds no lower
+        # loss in floating point: converged, as a stall is.
+        reason = "converged: L-BFGS finds no lower loss"
     return TravelFit(
         profile, len(recorder.rows), recorder.curve()["seconds"][-1], float(loss), float(np.mean(ang)),
-        # With ftol = gtol = 0, L-BFGS stops by itself only where floating point cannot lower the
-        # loss further: converged, as a stall is.
-        recorder.reason in ("threshold", "stalled") or recorder.reason.startswith("lbfgs"),
-        recorder.reason, recorder.curve(), ang,
+        reason in ("threshold", "stalled") or reason.startswith("converged"), reason, recorder.curve(), ang,
         objective.supervised_cells,
     )  # fmt: skip
 
