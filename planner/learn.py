@@ -122,21 +122,12 @@ def angle_errors(cos: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
-def descent_cosines(u: np.ndarray, nbr: np.ndarray, direction: np.ndarray, *, flat_rel: float = 0.0):
-    """The field's central-difference descent ``pi`` (k, 2), its regularised length ``s`` (k,, never
-    0) and the cosine ``pi . direction / s`` with the target ``direction`` (k, 2) at supervised
-    cells whose W, E, S, N neighbours in the padded flat ``u`` are ``nbr`` (4, k).
-
-    ``s = sqrt(|pi|^2 + (flat_rel * mean(u[nbr]))^2)``. With ``flat_rel = 0`` (the paper's eq. 3)
-    ``s = |pi|``, and the cosine turns through every value around a point where the field is flat
-    at a cell (a saddle crossing it): the loss is singular there, with a gradient ``~ 1 / |pi|``. A
-    small ``flat_rel`` fills that point in: where ``|pi|`` is below ``flat_rel`` of the field's own
-    size, the cosine goes smoothly to 0 rather than to any value.
-    """
+def descent_cosines(u: np.ndarray, nbr: np.ndarray, direction: np.ndarray):
+    """The field's central-difference descent ``pi`` (k, 2), ``|pi|`` (k,, never 0) and its cosine
+    with the target ``direction`` (k, 2) at supervised cells whose W, E, S, N neighbours in the
+    padded flat ``u`` are ``nbr`` (4, k)."""
     pi = np.stack([u[nbr[1]] - u[nbr[0]], u[nbr[3]] - u[nbr[2]]], axis=1)
     norm = np.hypot(pi[:, 0], pi[:, 1])
-    if flat_rel > 0:
-        norm = np.hypot(norm, flat_rel * u[nbr].mean(axis=0))
     safe = np.where(norm > 0, norm, np.finfo(float).tiny)
     return pi, safe, (pi * direction).sum(axis=1) / safe
 
@@ -144,18 +135,16 @@ def descent_cosines(u: np.ndarray, nbr: np.ndarray, direction: np.ndarray, *, fl
 def supervised_loss(u: np.ndarray, objective, *, gradient: bool):
     """Eq. 3 without the L2 term, the cosines, and ``de/du`` on the padded grid (or None).
 
-    ``objective`` supplies ``sup_nbr``, ``sup_dir``, ``sup_weight``, ``power``, ``padded_size``
-    and optionally ``flat_rel`` (:func:`descent_cosines`; 0 when absent).
+    ``objective`` supplies ``sup_nbr``, ``sup_dir``, ``sup_weight``, ``power`` and ``padded_size``.
     """
-    flat_rel = float(getattr(objective, "flat_rel", 0.0))
-    pi, norm, cos = descent_cosines(u, objective.sup_nbr, objective.sup_dir, flat_rel=flat_rel)
+    pi, norm, cos = descent_cosines(u, objective.sup_nbr, objective.sup_dir)
     one_minus = np.maximum(1.0 - cos, 0.0)
     p = objective.power
     loss = float((objective.sup_weight * one_minus**p).sum())
     if not gradient:
         return loss, cos, None
     dl_dcos = -p * objective.sup_weight * one_minus ** (p - 1)
-    # (d - cos pi/s) / s, in this order so that a deep field's tiny s cannot overflow.
+    # (d - cos pi/|pi|) / |pi|, in this order so that a deep field's tiny |pi| cannot overflow.
     dcos_dpi = (objective.sup_dir - cos[:, None] * (pi / norm[:, None])) / norm[:, None]
     g_pi = dl_dcos[:, None] * dcos_dpi
     dl_du = np.zeros(objective.padded_size)
@@ -164,12 +153,6 @@ def supervised_loss(u: np.ndarray, objective, *, gradient: bool):
     np.add.at(dl_du, nb[0], -g_pi[:, 0])
     np.add.at(dl_du, nb[3], g_pi[:, 1])
     np.add.at(dl_du, nb[2], -g_pi[:, 1])
-    if flat_rel > 0:
-        # d cos / d mean(u[nbr]) = -cos flat_rel^2 mean / s^2, shared by the four neighbours.
-        mean = u[nb].mean(axis=0)
-        g_mean = dl_dcos * (-cos * flat_rel * (flat_rel * mean / norm) / norm)
-        for k in range(4):
-            np.add.at(dl_du, nb[k], 0.25 * g_mean)
     return loss, cos, dl_du
 
 
@@ -212,23 +195,9 @@ class FieldObjective(PerCellParameters):
     base_params : ndarray, shape (3, rows, cols), optional
     region : ndarray of bool, shape (rows, cols), optional
         Cells whose parameters are learned; all unknown cells when omitted.
-    flat_rel : float
-        Regularises the cosine where the field is flat at a cell (:func:`descent_cosines`); 0,
-        the paper's loss, by default.
     """
 
-    def __init__(
-        self,
-        occupied,
-        goal,
-        supervision: Supervision,
-        *,
-        power=3.0,
-        l2=0.0,
-        base_params=None,
-        region=None,
-        flat_rel=0.0,
-    ):
+    def __init__(self, occupied, goal, supervision: Supervision, *, power=3.0, l2=0.0, base_params=None, region=None):
         self.base_params = check_problem(occupied, goal, base_params).copy()
         self.occupied, self.goal = occupied, goal
         self.shape = occupied.shape
@@ -240,9 +209,6 @@ class FieldObjective(PerCellParameters):
         # Position of each learned cell among the system's unknowns.
         self._param_pos = np.searchsorted(self.cells, self.param_cells)
         self.power, self.l2 = float(power), float(l2)
-        if not flat_rel >= 0:
-            raise ValueError(f"flat_rel must be >= 0, got {flat_rel}")
-        self.flat_rel = float(flat_rel)
         rows, cols = self.shape
         keep = self.unknown.ravel()[supervision.cells]
         if not keep.any():
@@ -279,7 +245,7 @@ class FieldObjective(PerCellParameters):
 
     def directions(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """pi (k, 2), |pi| (k,), cos (k,) at the supervised cells."""
-        return descent_cosines(u, self.sup_nbr, self.sup_dir, flat_rel=self.flat_rel)
+        return descent_cosines(u, self.sup_nbr, self.sup_dir)
 
     def evaluate(self, theta: np.ndarray, *, gradient: bool = True):
         """Loss, gradient (3n,) or None, and the per-cell cosines."""

@@ -12,18 +12,13 @@ carries it to the travel-frame drift ``b``, and the chain rule to the model's we
 * :func:`fit_travel_cells` fits a per-cell profile on one grid for one or more goals: a feature
   model (which carries the preference to other goals and directions) plus a per-cell residual
   drift with L2 and a graph-Laplacian smoothness between neighbouring free cells (what is
-  particular to the map's places), the model first and then the residual.
-
-Both run to convergence, so that the result does not depend on rounding. Two things stood in the
-way: eq. 3's cosine is singular where the field is flat at a supervised cell (regularised by
-``TravelFitSettings.flat_rel``), and the joint fit of a model and a drift per cell is too
-ill-conditioned to converge (hence the two stages).
+  particular to the map's places).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -63,9 +58,6 @@ class TravelScene:
     supervision: Supervision
 
 
-_CONVERGED = LearnSettings(threshold=0.0, max_evaluations=10000, max_seconds=3600.0, stall_window=100, stall_rtol=1e-7)
-
-
 @dataclass(frozen=True)
 class TravelFitSettings:
     """Tuning of the fits (chosen on validation cases; see the README's transfer section).
@@ -96,24 +88,19 @@ class TravelFitSettings:
         cell has its own parameters; fitting a model, ``(1 - cos)^3 ~ angle^6 / 8`` is so flat
         near a fit that a strong penalty swamps it; the weights above are scaled to it (all four
         chosen together on the validation cases).
-    flat_rel : float
-        Where the field is flat at a supervised cell, its descent direction turns through every
-        angle within a tiny change of the drift (a saddle of the field crossing the cell), and
-        eq. 3's cosine is singular there. The cosine takes ``|pi|`` regularised by this share of
-        the field's own size (:func:`hfnav.planner.learn.descent_cosines`), which changes
-        little where the descent is steeper than that: the generic fields' supervised cells
-        have at least 6e-3 on the 25 shipped and validation scenarios (1.8e-2 but for one
-        cell, whose cosine it shrinks by 1.4%).
     learn : LearnSettings
         The features fit's optimiser, budgets and stopping rule: run to convergence (the best
-        loss improving by less than 1e-7 relative over 100 evaluations, under a budget of 10000
-        evaluations and an hour that do not bind on the shipped and validation scenes), so that
-        the fit does not depend on rounding, and with it on the machine. A looser rule (1e-4
-        over 25) stopped the keep-right fit at 173 or about 290 evaluations on 1e-12 relative
-        noise in its features, and its drive 0.3 m apart.
+        loss improving by less than 1e-7 relative over 100 evaluations, under an evaluation
+        budget and a wall-time one of an hour that does not bind), so that the fit does
+        not depend on rounding, and with it on the machine. A looser rule (1e-4 over 25) stopped
+        the keep-right fit at 173 or about 290 evaluations on 1e-12 relative noise in its
+        features, and its drive 0.3 m apart; this one ends 1e-12 noise in the targets within
+        5e-7 (keep right) to 5.5e-5 (wall following) of the same weights.
     cells_learn : LearnSettings
-        The per-cell fit's, for its two stages together (:func:`fit_travel_cells`): the same
-        rule, so that its first stage is the features fit.
+        The per-cell fit's: the looser rule and a budget of 300. It has a drift per free cell,
+        and on lounge_v it is still improving after 3000 evaluations, and 1e-12 noise ends it
+        (by this rule, or run on, by L-BFGS's line search) at points and losses that differ, so
+        its result there depends on the machine (README, "Known limitations").
     """
 
     l2: float = 1e-4
@@ -123,16 +110,19 @@ class TravelFitSettings:
     background: float = 0.1
     background_stride: int = 2
     power: float = 3.0
-    flat_rel: float = 1e-3
     spec: TravelSpec = field(default_factory=TravelSpec)
-    learn: LearnSettings = field(default_factory=lambda: _CONVERGED)
-    cells_learn: LearnSettings = field(default_factory=lambda: _CONVERGED)
+    learn: LearnSettings = field(
+        default_factory=lambda: LearnSettings(
+            threshold=0.0, max_evaluations=3000, max_seconds=3600.0, stall_window=100, stall_rtol=1e-7
+        )
+    )
+    cells_learn: LearnSettings = field(
+        default_factory=lambda: LearnSettings(threshold=0.0, max_evaluations=300, stall_window=25, stall_rtol=1e-4)
+    )
 
     def __post_init__(self) -> None:
         if min(self.l2, self.chiral_l2, self.cell_l2, self.smooth) < 0:
             raise ValueError("l2, chiral_l2, cell_l2 and smooth must be >= 0")
-        if not self.flat_rel >= 0:
-            raise ValueError(f"flat_rel must be >= 0, got {self.flat_rel}")
         if not self.power >= 1:
             raise ValueError(f"power must be >= 1, got {self.power}")
         if not isinstance(self.spec, TravelSpec):
@@ -178,9 +168,7 @@ class _Scene:
 
     def __init__(self, scene: TravelScene, settings: TravelFitSettings):
         sup = _with_background(scene, settings)
-        self.objective = FieldObjective(
-            scene.occupied, scene.goal, sup, power=settings.power, flat_rel=settings.flat_rel
-        )
+        self.objective = FieldObjective(scene.occupied, scene.goal, sup, power=settings.power)
         direction = travel_frame(scene.occupied, scene.goal)
         self.direction_grid = direction
         self.d = direction.reshape(2, -1)[:, self.objective.cells]
@@ -245,14 +233,9 @@ def _fit(objective: TravelObjective, settings: LearnSettings, progress) -> Trave
     theta = recorder.minimize(objective.value_and_grad, np.zeros(objective.n_params))
     profile = objective.profile(theta)
     loss, _, ang = recorder.best
-    reason = recorder.reason
-    if reason.startswith("lbfgs"):
-        # With ftol = gtol = 0, L-BFGS stops by itself only where its line search finds no lower
-        # loss in floating point: converged, as a stall is.
-        reason = "converged: L-BFGS finds no lower loss"
     return TravelFit(
         profile, len(recorder.rows), recorder.curve()["seconds"][-1], float(loss), float(np.mean(ang)),
-        reason in ("threshold", "stalled") or reason.startswith("converged"), reason, recorder.curve(), ang,
+        recorder.reason in ("threshold", "stalled"), recorder.reason, recorder.curve(), ang,
         objective.supervised_cells,
     )  # fmt: skip
 
@@ -324,60 +307,47 @@ def _laplacian(free: np.ndarray) -> sp.csr_matrix:
 
 
 def cells_objective(
-    scenes: list[TravelScene],
-    *,
-    settings: TravelFitSettings,
-    spec: TravelSpec | None = None,
-    model: TravelModel | None = None,
+    scenes: list[TravelScene], *, settings: TravelFitSettings, spec: TravelSpec | None = None
 ) -> TravelObjective:
     """The objective of a per-cell profile (a feature model plus a per-cell residual drift) on
-    one grid, for demonstrations toward one or more goals on it.
-
-    ``theta`` is the model's weights then the residual (2, n free cells), or, with ``model``
-    given, the residual alone, the model held at ``model``.
-    """
+    one grid, for demonstrations toward one or more goals on it."""
     shape = scenes[0].occupied.shape
     if any(s.occupied.shape != shape or (s.occupied != scenes[0].occupied).any() for s in scenes):
         raise ValueError("a per-cell profile is learned on one grid: every scene must have the same occupancy")
     prepared = [_Scene(s, settings) for s in scenes]
-    part = _ModelPart(scenes, prepared, model.spec if model is not None else spec or settings.spec, settings)
-    held = None if model is None else np.concatenate([model.fwd, model.lat, model.chiral])
+    part = _ModelPart(scenes, prepared, spec or settings.spec, settings)
     free = ~scenes[0].occupied
     cells = np.flatnonzero(free)
     where = np.full(free.size, -1)
     where[cells] = np.arange(len(cells))
     slots = [where[p.objective.cells] for p in prepared]
     lap = _laplacian(free)
-    n, m = len(cells), (part.n if held is None else 0)
-
-    def weights(theta):
-        return theta[:m] if held is None else held
+    n, m = len(cells), part.n
 
     def split(theta):
         residual = theta[m:].reshape(2, n)
-        for (b, back_w), k in zip(part.drifts(weights(theta)), slots, strict=True):
+        for (b, back_w), k in zip(part.drifts(theta[:m]), slots, strict=True):
 
             def back(g, k=k, back_w=back_w):
                 out = np.zeros((2, n))
                 out[:, k] = g
-                return np.concatenate([back_w(g) if held is None else [], out.ravel()])
+                return np.concatenate([back_w(g), out.ravel()])
 
             yield b + residual[:, k], back
 
     def penalty(theta):
-        value, grad_w = part.penalty(weights(theta))
+        value, grad_w = part.penalty(theta[:m])
         # Means over the free cells, like the loss over the supervised ones, so the weights do
         # not depend on the size of the map.
         r = theta[m:].reshape(2, n)
         lr = np.stack([lap @ r[0], lap @ r[1]])
         value += (0.5 * settings.cell_l2 * float((r * r).sum()) + 0.5 * settings.smooth * float((r * lr).sum())) / n
-        grad_r = (settings.cell_l2 * r + settings.smooth * lr).ravel() / n
-        return value, np.concatenate([grad_w if held is None else [], grad_r])
+        return value, np.concatenate([grad_w, (settings.cell_l2 * r + settings.smooth * lr).ravel() / n])
 
     def profile(theta):
         residual = np.zeros((2, free.size))
         residual[:, cells] = theta[m:].reshape(2, n)
-        return TravelCells(part.model(weights(theta)), residual.reshape(2, *shape))
+        return TravelCells(part.model(theta[:m]), residual.reshape(2, *shape))
 
     return TravelObjective(
         _objective(prepared, split, penalty), m + 2 * n, profile, [p.objective.sup_cells for p in prepared]
@@ -390,38 +360,6 @@ def fit_travel_cells(
     settings: TravelFitSettings | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> TravelFit:
-    """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it.
-
-    In two stages, under ``settings.cells_learn`` together: the feature model alone (the
-    features fit on these scenes), then the residual with that model held. Fitted jointly, the
-    model's weights and a drift per free cell form a problem so ill-conditioned that L-BFGS ends
-    where rounding leads it (on lounge_v, 1e-12 noise in the targets gave fields up to 50 degrees
-    apart at the 99th percentile); each stage alone converges to the same point.
-    """
+    """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it."""
     settings = settings or TravelFitSettings()
-    rule = settings.cells_learn
-    first = _fit(model_objective(scenes, spec=settings.spec, settings=settings), rule, progress)
-    left, seconds_left = rule.max_evaluations - first.evaluations, rule.max_seconds - first.seconds
-    if left < 1 or seconds_left <= 0:
-        shape = (2, *scenes[0].occupied.shape)
-        return replace(first, profile=TravelCells(first.profile, np.zeros(shape)))
-
-    def shifted(k, loss):
-        progress(first.evaluations + k, loss)
-
-    second = _fit(
-        cells_objective(scenes, settings=settings, model=first.profile),
-        replace(rule, max_evaluations=left, max_seconds=seconds_left),
-        shifted if progress is not None else None,
-    )
-    curve = {k: np.concatenate([first.curve[k], second.curve[k]]) for k in first.curve}
-    curve["evaluation"][first.evaluations :] += first.evaluations
-    curve["seconds"][first.evaluations :] += first.seconds
-    return replace(
-        second,
-        evaluations=first.evaluations + second.evaluations,
-        seconds=first.seconds + second.seconds,
-        converged=first.converged and second.converged,
-        stop_reason=second.stop_reason if first.converged else f"model: {first.stop_reason}; {second.stop_reason}",
-        curve=curve,
-    )
+    return _fit(cells_objective(scenes, settings=settings), settings.cells_learn, progress)

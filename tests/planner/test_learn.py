@@ -3,7 +3,7 @@ import pytest
 
 from hfnav.planner.demos import DemoError, SupervisionSettings, supervision_from_demos
 from hfnav.planner.field import solve_field
-from hfnav.planner.learn import FieldObjective, LearnSettings, descent_cosines, learn
+from hfnav.planner.learn import FieldObjective, LearnSettings, learn
 from hfnav.planner.metrics import hausdorff
 from hfnav.planner.paper_baseline import PaperBaseline, learn_paper
 from hfnav.planner.policy import extract_path, validity
@@ -44,50 +44,6 @@ def test_adjoint_gradient_matches_central_differences(rng):
         scale = max(np.abs(fd).max(), 1e-12)
         worst = max(worst, float(np.abs(grad[idx] - fd).max() / scale))
     assert worst <= 1e-6
-
-
-@pytest.mark.parametrize("flat_rel", [0.05, 0.5])
-def test_the_flat_field_regularised_cosine_has_an_exact_gradient(rng, flat_rel):
-    # Large enough that the regularising term changes the loss by far more than the tolerance.
-    worst, moved = 0.0, 0.0
-    for _ in range(4):
-        occ, goal, params = random_problem(rng, rows=9, cols=10, density=0.15, n_goals=1, t_max=1.5)
-        cells = np.argwhere(solve_field(occ, goal).reachable & ~goal)
-        if len(cells) < 6:
-            continue
-        demo = cells[rng.choice(len(cells), 3, replace=False)][:, ::-1].astype(float)
-        demo = demo[np.argsort(demo[:, 0])]
-        try:
-            sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(mode="nodes"), allow_blocked=True)
-        except DemoError:
-            continue
-        obj = FieldObjective(occ, goal, sup, base_params=params, flat_rel=flat_rel)
-        theta = obj.initial_theta()
-        loss, grad, cos = obj.evaluate(theta)
-        plain = FieldObjective(occ, goal, sup, base_params=params)
-        moved = max(moved, abs(loss - plain.evaluate(theta, gradient=False)[0]) / max(loss, 1e-300))
-        assert np.all(np.abs(cos) <= 1.0)
-        idx = rng.choice(theta.size, size=min(12, theta.size), replace=False)
-        fd = central_differences(lambda th, o=obj: o.evaluate(th, gradient=False)[0], theta, idx, 1e-5)
-        worst = max(worst, float(np.abs(grad[idx] - fd).max() / max(np.abs(fd).max(), 1e-12)))
-    assert moved > 1e-4
-    assert worst <= 1e-6
-
-
-def test_the_regularised_cosine_is_bounded_where_the_field_is_flat():
-    # A cell whose four neighbours are equal: eq. 3's cosine there is 0/0, the regularised one 0,
-    # and a change of 1e-12 in one neighbour moves it by no more than 1e-8 (eq. 3: from 0/0 to 1).
-    u = np.array([0.0, 0.3, 0.3, 0.3, 0.3])
-    nbr = np.array([[1], [2], [3], [4]])
-    direction = np.array([[1.0, 0.0]])
-    _, _, cos = descent_cosines(u, nbr, direction, flat_rel=1e-3)
-    assert cos[0] == 0.0
-    bumped = u.copy()
-    bumped[2] += 1e-12
-    _, _, cos_b = descent_cosines(bumped, nbr, direction, flat_rel=1e-3)
-    _, _, cos_plain = descent_cosines(bumped, nbr, direction)
-    assert abs(cos_b[0]) <= 1e-8
-    assert cos_plain[0] == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)

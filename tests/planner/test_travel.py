@@ -22,7 +22,6 @@ from hfnav.planner.travel_fit import (
     TravelFitSettings,
     TravelScene,
     cells_objective,
-    fit_travel_cells,
     fit_travel_model,
     model_objective,
 )
@@ -98,13 +97,9 @@ def test_the_adjoint_gradient_through_both_models_is_exact(case):
     )
     scene = TravelScene(occ, goal, 0.1, sup)
     settings = TravelFitSettings(l2=1e-3, chiral_l2=1e-2, cell_l2=1e-2, smooth=1e-2)
-    held = TravelModel(
-        *(rng.normal(scale=0.3, size=k) for k in (TravelSpec().n_even, TravelSpec().n_odd, TravelSpec().n_even))
-    )
     for objective in (
         model_objective([scene, scene], spec=TravelSpec(), settings=settings),
         cells_objective([scene], settings=settings),
-        cells_objective([scene], settings=settings, model=held),
     ):
         theta = rng.normal(scale=0.3, size=objective.n_params)
         _, grad, _ = objective.value_and_grad(theta)
@@ -218,31 +213,3 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
     assert fitted.profile.spec == spec and fitted.profile.fwd.shape == (spec.n_even,)
     with pytest.raises(ValueError, match="spec must be a TravelSpec"):
         TravelFitSettings(spec={"centres_m": (0.0,)})
-
-
-def test_the_per_cell_fit_is_the_features_fit_then_a_residual(rng):
-    """Its first stage is the features fit on the same scenes (the same rule, the same loss), so
-    the model is the features profile's exactly; the residual then lowers the loss, and the curve
-    and the count cover both stages."""
-    occ, goal = _room(rng)
-    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
-    sup = supervision_from_demos(
-        [demo], occ, goal, SupervisionSettings(mode="tube", radius_cell=2.0, pull=0.5), allow_blocked=True
-    )
-    scene = TravelScene(occ, goal, 0.1, sup)
-    features = fit_travel_model([scene])
-    cells = fit_travel_cells([scene])
-    for name in ("fwd", "lat", "chiral"):
-        np.testing.assert_array_equal(getattr(cells.profile.model, name), getattr(features.profile, name))
-    assert features.converged and cells.converged
-    assert cells.final_error < features.final_error
-    assert np.abs(cells.profile.residual).max() > 0
-    assert cells.profile.residual[:, occ].max() == 0 == cells.profile.residual[:, occ].min()
-    assert cells.evaluations > features.evaluations
-    np.testing.assert_array_equal(cells.curve["evaluation"], np.arange(1, cells.evaluations + 1))
-    assert np.all(np.diff(cells.curve["seconds"]) >= 0)
-    # A budget that the first stage uses up leaves no residual, and says why it stopped.
-    few = TravelFitSettings(cells_learn=LearnSettings(threshold=0.0, max_evaluations=3))
-    short = fit_travel_cells([scene], settings=few)
-    assert short.evaluations == 3 and short.stop_reason == "evaluations" and not short.converged
-    assert np.abs(short.profile.residual).max() == 0

@@ -176,32 +176,3 @@ def test_the_features_fit_does_not_depend_on_rounding(rng):
         assert fit.stop_reason == "stalled"
         weights.append(np.concatenate([fit.profile.fwd, fit.profile.lat, fit.profile.chiral]))
     assert np.max(np.abs(weights[1] - weights[0])) <= 1e-4 * np.max(np.abs(weights[0]))
-
-
-@pytest.mark.slow
-def test_the_per_cell_fit_does_not_depend_on_rounding(rng):
-    """The per-cell fit (the model, then the residual) also runs to convergence: on office_v, 1e-12
-    relative noise on the targets ends at the same model and residual to 1e-4 of their largest
-    values. The joint fit it replaced (300 evaluations, 1e-4 over 25) moved them by 4e-4 there."""
-    from dataclasses import replace
-
-    import numpy as np
-
-    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelScene, fit_travel_cells
-    from hfnav.sim.learning import load_demos, supervision_for
-    from hfnav.sim.planning import build_problem
-
-    problem = build_problem(load_scenario(PAIRS["keep_right_cells_v"].train))
-    sup = supervision_for(problem, load_demos(problem, "heldout"), TRAVEL_SUPERVISION)
-    fits = []
-    for noise in (0.0, 1e-12):
-        direction = sup.direction * (1.0 + noise * rng.standard_normal(sup.direction.shape))
-        scene = TravelScene(
-            problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
-        )
-        fit = fit_travel_cells([scene])
-        assert fit.converged, fit.stop_reason
-        fits.append(fit.profile)
-    for part in (lambda p: np.concatenate([p.model.fwd, p.model.lat, p.model.chiral]), lambda p: p.residual):
-        a, b = part(fits[0]), part(fits[1])
-        assert np.max(np.abs(b - a)) <= 1e-4 * np.max(np.abs(a))
