@@ -53,6 +53,21 @@ Modes (``AssistSettings.mode``)
             a late answer settles; a turn of the user's own, which the assist did not ask for,
             is executed as given (at most the longest lag of its start is taken for a late answer).
 
+            An input with a few discrete commands (a switch, a sip-and-puff or head-array
+            interface) turns at most at its fastest command, ``turn_range_radps``. Where the
+            user turns the assist's way, the assist's turn rate is compared clipped to that
+            range (:func:`givable_turn`; for agreement, need and the reaction lag alike, each
+            past command against the user's present turn). Where the user turns the other way,
+            or drives straight on, it is compared as it is, so a switch user who drives on
+            against a fast turn still takes the command back. The assist's own command is
+            executed as it is. Compared unclipped, a switch user who turned the assist's way as
+            fast as the switch allows looked like disagreement whenever the assist asked for
+            more, so the lag that explains their late answers was believed less often (every
+            lag differed from them by more than the cost's cap; on 44% of the blend's ticks in
+            the 30 validation drives of the severity-1 switch driver, against 79% compared
+            within the range) and the help fell away as they overshot: they weaved. A joystick or the keys reach the chair's own limit, so for
+            them nothing is clipped.
+
             A non-finite command is a stop, in every mode.
 
             ``need`` is ``1 - exp(-(dpsi / need_rad)^2)`` of the present, unfiltered ``dpsi``
@@ -98,7 +113,14 @@ never arrived), at a median 1.41x the ideal time (1.80x before; 1.47x with no la
 the delayed driver in 30 of 30 at 1.14x, as before; on the three-start drives every driver was
 within 0.005x of before (switch 1.20x; the ideal driver's command changed on 1.5% of ticks).
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
-``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
+``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept. ``turn_range_radps``
+is the input's own (the simulated switch's fastest command, 0.8 rad/s), not swept; comparing
+within it was checked last, on the validation scenes with ten fresh starts each (the blend on
+the learned profile; `default_rng([7, 25])` for the starts): the switch
+driver's median time ratio per scene went from 1.26, 1.47 and 1.32 (office_v, lounge_v,
+gallery_v) to 1.22, 1.35 and 1.25 at severity 1, and from 1.20, 1.30 and 1.21 to 1.20, 1.30
+and 1.24 at severity 0.5, all 60 drives reaching the goal without a collision either way (the
+other drivers are not affected).
 
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
@@ -172,6 +194,8 @@ class AssistSettings:
     lag_gain: float = 0.5
     lag_cap_radps: float = 0.5
     lag_agreement_share: float = 0.625
+    # The fastest turn the user's input gives (a switch's fastest command); inf: no limit.
+    turn_range_radps: float = math.inf
 
     def __post_init__(self) -> None:
         if self.mode not in ASSIST_MODES:
@@ -204,6 +228,8 @@ class AssistSettings:
             raise ValueError("lag_cap_radps must be > 0")
         if not 0 < self.lag_agreement_share <= 1:
             raise ValueError("lag_agreement_share must be in (0, 1]")
+        if not self.turn_range_radps > 0:
+            raise ValueError("turn_range_radps must be > 0")
 
 
 @dataclass(frozen=True)
@@ -383,7 +409,7 @@ class Assistant:
             # the user is answering now); need, with the assist now.
             then = self.lag.update(user, assist, dt_s)
             dpsi_then = self._dpsi(then, user, spot_rule=not self.lag.ticks)
-            dpsi = self._dpsi(assist, user)
+            dpsi = self._dpsi((assist[0], float(givable_turn(assist[1], user[1], s.turn_range_radps))), user)
             self.dpsi_lp += min(1.0, dt_s / s.agreement_time_s) * (dpsi_then - self.dpsi_lp)
             # A believed lag is a model of the user: a command it does not explain is their own.
             tolerance = s.agreement_rad * (1.0 - (1.0 - s.lag_agreement_share) * self.lag.evidence)
@@ -483,7 +509,8 @@ class ReactionLag:
 
     def update(self, user: tuple[float, float], assist: tuple[float, float], dt_s: float) -> tuple[float, float]:
         """Record this tick's assist command; return the assist's command one believed lag ago
-        (or the oldest recorded since the last interruption, if that is more recent)."""
+        (or the oldest recorded since the last interruption, if that is more recent), its turn
+        rate as the user's input could give it (:func:`givable_turn`)."""
         s = self.settings
         n = int(round(s.lag_max_s / dt_s)) + 1 if dt_s > 0 else 1
         if n != len(self.cost) or dt_s != self.dt_s:  # a new tick length: start again
@@ -496,8 +523,9 @@ class ReactionLag:
         self.history.append((float(assist[0]), float(assist[1])))
         del self.history[:-n]
         if n == 1:
-            return self.history[-1]
-        past = np.array([w for _, w in reversed(self.history)])  # lag 0, 1, ... ticks
+            return assist[0], float(givable_turn(assist[1], user[1], s.turn_range_radps))
+        # Lag 0, 1, ... ticks, each as the user's input could give it now.
+        past = givable_turn(np.array([w for _, w in reversed(self.history)]), user[1], s.turn_range_radps)
         rate = min(1.0, dt_s / s.lag_time_s)
         # Exponential sums of the differences and of their weights: their ratio is a mean that
         # does not favour the lags seen for the fewest ticks.
@@ -513,7 +541,16 @@ class ReactionLag:
         ratio = mean[best] / mean[0] if mean[0] > 0 else 1.0
         self.ticks = best if ratio < s.lag_gain else 0
         self.evidence += min(1.0, dt_s / s.agreement_time_s) * (float(self.ticks > 0) - self.evidence)
-        return self.history[-1 - min(self.ticks, len(self.history) - 1)]
+        k = min(self.ticks, len(self.history) - 1)
+        return self.history[-1 - k][0], float(past[k])
+
+
+def givable_turn(assist_radps, user_radps: float, reach_radps: float):
+    """The assist's turn rate (a number or an array) as the user's input could give it: clipped to
+    ``+-reach_radps`` where the user turns the same way, unchanged where they turn the other way
+    or not at all (driving straight on is as far from a fast turn as it is)."""
+    clipped = np.clip(assist_radps, -reach_radps, reach_radps)
+    return np.where(np.multiply(assist_radps, user_radps) > 0, clipped, assist_radps)
 
 
 def _gauss(x: float, scale: float) -> float:

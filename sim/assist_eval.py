@@ -124,7 +124,9 @@ def evaluate_users(
             model = "ideal" if cond == "ideal" else user
             driver = make_user(problem, way, model, severity, np.random.default_rng([seed, k]))
             mode, prof = assisted[cond]
-            assistant = build_assistant(problem, replace(base, mode=mode), prof)
+            # The chair knows its driver's input: a switch turns no faster than its fastest command.
+            reach = min(base.turn_range_radps, driver.turn_range_radps)
+            assistant = build_assistant(problem, replace(base, mode=mode, turn_range_radps=reach), prof)
             row = drive_simulated(
                 problem, driver, start, assistant=assistant, timeout_s=limit_s,
                 demo_xy_m=demo_xy_m if k == 0 else None,

@@ -14,7 +14,9 @@ impairment; at 0 every model is the ideal driver (``switch`` still quantised, at
 ``switch``  coarse switch input, as with sip-and-puff or a head array: six commands (forward at
             ``cruise_mps``; forward-left and forward-right at half speed and 0.6 rad/s; left and
             right on the spot at 0.8 rad/s; stop), chosen from what the driver saw
-            ``0.2 + 0.6 S`` s ago and held for at least ``0.2 + 0.3 S`` s.
+            ``0.2 + 0.6 S`` s ago and held for at least ``0.2 + 0.3 S`` s. Its fastest turn,
+            0.8 rad/s, is the input's ``turn_range_radps``, which the assist is told (as a
+            chair is configured for its switch interface); the other models' is unlimited.
 ``drift``   fatigue: the turn-rate gain falls to ``1 - 0.6 S`` over 15 s while a bias of
             ``0.35 S`` rad/s (a random side) builds up over 10 s.
 
@@ -44,6 +46,8 @@ from hfnav.sim.teleop import KeyLatch
 __all__ = ["USER_MODELS", "SimulatedUser", "make_user"]
 
 USER_MODELS = ("ideal", "tremor", "delay", "switch", "drift")
+SWITCH_TURN_RADPS = 0.6  # the switch's forward-left and forward-right
+SWITCH_SPOT_RADPS = 0.8  # its turns on the spot, its fastest
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,7 @@ class SimulatedUser:
         self.lag_s = {"delay": 0.3 + 0.7 * s, "switch": 0.2 + 0.6 * s}.get(model, 0.0) if s > 0 else 0.0
         self.hold_s = 0.2 + 0.3 * s
         self.held = (0.0, 0.0, -math.inf)  # switch: command and when it was chosen
+        self.turn_range_radps = SWITCH_SPOT_RADPS if model == "switch" else math.inf
         self.freq_hz = rng.uniform(3.0, 6.0, 12)
         self.phase = rng.uniform(0.0, 2 * math.pi, 12)
         self.bias_sign = float(rng.choice([-1.0, 1.0]))
@@ -199,9 +204,9 @@ class SimulatedUser:
         elif abs(omega) < 0.3:
             wanted = (cruise, 0.0)
         elif v >= 0.5 * cruise:
-            wanted = (0.5 * cruise, math.copysign(0.6, omega))
+            wanted = (0.5 * cruise, math.copysign(SWITCH_TURN_RADPS, omega))
         else:
-            wanted = (0.0, math.copysign(0.8, omega))
+            wanted = (0.0, math.copysign(SWITCH_SPOT_RADPS, omega))
         if wanted != self.held[:2] and t_s - self.held[2] >= self.hold_s:
             self.held = (*wanted, t_s)
         return self.held[0], self.held[1]

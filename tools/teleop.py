@@ -13,6 +13,7 @@ The recording is written tick by tick under a temporary name and moved into plac
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import urllib.parse
@@ -70,6 +71,12 @@ def add_assist_options(p) -> None:
         help="blend: the longest reaction time the help estimates and allows for (0: none; at most 1.2, the "
         "longest for which taking the command back within about a second is tested)",
     )  # fmt: skip
+    p.add_argument(
+        "--assist-turn-range-radps", type=positive_float, default=None, metavar="RADPS",
+        help="blend: the fastest turn the driver's input gives, for a switch, sip-and-puff or head-array "
+        "interface with a few fixed commands (the driver is compared with the assist as the input could give "
+        "it); default: no limit, as for a joystick or the keys",
+    )  # fmt: skip
 
 
 def assist_settings(args, mode: str) -> AssistSettings:
@@ -77,6 +84,7 @@ def assist_settings(args, mode: str) -> AssistSettings:
     return AssistSettings(
         mode=mode, agreement_time_s=args.assist_release_s, agreement_rad=args.assist_tolerance_rad,
         lag_max_s=args.assist_max_lag_s,
+        turn_range_radps=math.inf if args.assist_turn_range_radps is None else args.assist_turn_range_radps,
     )  # fmt: skip
 
 
@@ -86,6 +94,7 @@ def assist_record(args) -> dict:
         "assist_release_s": args.assist_release_s,
         "assist_tolerance_rad": args.assist_tolerance_rad,
         "assist_max_lag_s": args.assist_max_lag_s,
+        **({} if args.assist_turn_range_radps is None else {"assist_turn_range_radps": args.assist_turn_range_radps}),
     }
 
 

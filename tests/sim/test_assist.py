@@ -565,6 +565,91 @@ def test_a_late_user_once_released_stays_released(one_goal, rate_radps, within_t
     assert 0 < released <= within_ticks and rates[released:].min() >= 0.85 * rate_radps
 
 
+def _simulated(problem, model="switch", severity=1.0):
+    """A simulated driver of sim/users.py toward ``problem``'s goal, as a ``user(t, xy, yaw)``."""
+    from types import SimpleNamespace
+
+    from hfnav.planner.field import solve_field
+    from hfnav.sim.users import make_user
+
+    driver = make_user(problem, solve_field(problem.cspace.occupied, problem.goal), model, severity,
+                       np.random.default_rng(0))  # fmt: skip
+
+    def user(t, xy, yaw):
+        latch = driver.poll(t, SimpleNamespace(xy_m=xy, yaw_rad=yaw))
+        return latch.v_mps, latch.omega_radps
+
+    return user, driver
+
+
+@pytest.mark.parametrize("yaw0", [2.5, -2.0, 1.0])
+def test_a_switch_drivers_lag_is_believed_once_compared_within_the_switchs_range(one_goal, yaw0):
+    """The severity-1 switch driver answers 0.8 s late, turning at most 0.8 rad/s. Compared with
+    the assist's turn rate as the switch can give it, that lag is believed on most ticks and the
+    chair arrives no later (measured: 79-87% of ticks, 0.2 s sooner); compared unclipped, every
+    lag differs from the switch's commands by more than the cost's cap and none is believed."""
+    arrived, believed = {}, {}
+    for reach in (math.inf, None):
+        user, driver = _simulated(one_goal)
+        reach = driver.turn_range_radps if reach is None else reach
+        assistant = build_assistant(one_goal, AssistSettings(mode="blend", turn_range_radps=reach))
+        steps = _drive(assistant, (1.5, 3.0), yaw0, user, 16.0)
+        lags = np.array([s.lag_s for s, _, _ in steps])
+        believed[reach] = (np.mean(lags > 0), np.median(lags[lags > 0]) if (lags > 0).any() else 0.0)
+        arrived[reach] = next(k for k, (_, xy, _) in enumerate(steps) if np.hypot(*(xy - one_goal.goal_xy_m[0])) < 0.2)
+    assert driver.turn_range_radps == 0.8
+    assert believed[math.inf][0] == 0.0
+    assert believed[0.8][0] > 0.7 and abs(believed[0.8][1] - 0.8) <= 0.1
+    assert arrived[0.8] <= arrived[math.inf]
+
+
+@pytest.mark.parametrize(
+    ("command", "within_s"), [((0.5, 0.8), 1.0), ((0.3, 0.6), 1.5), ((0.3, -0.6), 1.5), ((0.0, 0.8), 1.0),
+                              ((0.0, -0.8), 1.0), ((0.6, 0.0), 1.0)],
+)  # fmt: skip
+def test_a_switch_driver_compared_within_its_range_still_takes_the_command_back(one_goal, command, within_s):
+    """After 5 s of the switch driver, with their lag believed, a command elsewhere, held, is
+    executed within 15% of its turn rate for good: within a second, or 1.5 s for a forward-turn
+    at 0.6 rad/s, which the tolerance holds longer. Measured: at most 0.8 s for (0.5, 0.8), 1.43 s
+    for the forward-turns, 0.27 s straight on, at once on the spot; compared unclipped, where no
+    lag is believed, 1.0, 1.8 and 2.03 s, and at once."""
+    for yaw0 in (1.0, -1.2, 2.5):
+        user, driver = _simulated(one_goal)
+        assistant = build_assistant(one_goal, AssistSettings(mode="blend", turn_range_radps=driver.turn_range_radps))
+        steps = _drive(assistant, (1.5, 3.0), yaw0, user, 5.0)
+        assert assistant.lag.lag_s > 0.5
+        _, xy, yaw = steps[-1]
+        turn = _drive(assistant, xy, yaw, lambda t, xy, yaw: command, 3.0)
+        rates = np.array([s.executed[1] for s, _, _ in turn])
+        close = np.abs(rates - command[1]) <= 0.15 * max(abs(command[1]), 0.1)
+        released = next((k for k in range(len(close)) if close[k:].all()), len(close))
+        assert released / 30 <= within_s, (yaw0, released / 30)
+
+
+def test_driving_straight_on_against_a_fast_turn_is_compared_unclipped(one_goal):
+    """Driving straight on is as far from the assist's fast turn as it is, whatever the input's
+    range: from a fresh start the drive is the same with and without a range, tick for tick."""
+    for yaw0 in (1.2, -0.9):
+        executed = []
+        for reach in (math.inf, 0.8):
+            assistant = build_assistant(one_goal, AssistSettings(mode="blend", turn_range_radps=reach))
+            steps = _drive(assistant, (1.5, 3.0), yaw0, lambda t, xy, yaw: (0.6, 0.0), 3.0)
+            executed.append([s.executed for s, _, _ in steps])
+        assert executed[0] == executed[1]
+
+
+def test_the_givable_turn_is_clipped_only_the_users_way():
+    from hfnav.sim.assist import givable_turn
+
+    rng = np.random.default_rng(3)
+    assist, user = rng.normal(0, 1.5, 200), rng.choice([-0.6, 0.0, 0.6], 200)
+    out = givable_turn(assist, user, 0.8)
+    same = assist * user > 0
+    np.testing.assert_array_equal(out[~same], assist[~same])
+    np.testing.assert_array_equal(out[same], np.clip(assist[same], -0.8, 0.8))
+    np.testing.assert_array_equal(givable_turn(assist, user, math.inf), assist)
+
+
 def test_the_tolerance_a_lag_tightens_is_the_clinicians_own(one_goal):
     """With a lag believed the tolerance is a share of ``agreement_rad``: a clinician's smaller
     tolerance stays smaller."""

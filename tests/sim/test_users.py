@@ -94,6 +94,21 @@ def test_switch_input_holds_each_of_six_commands(gallery):
     assert np.diff(changes).min() / 30 >= 0.2 + 0.3 * 1.0 - 1e-9
 
 
+@pytest.mark.parametrize("model", ["ideal", "tremor", "delay", "switch", "drift"])
+def test_the_input_range_the_assist_is_told_is_the_fastest_turn_the_input_gives(gallery, model):
+    """The switch's range is its fastest command (the assist compares within it); the others' is
+    unlimited, so the assist compares them as before."""
+    problem, field = gallery
+    user = SimulatedUser(problem, field, model, 1.0, np.random.default_rng(0))
+    if model != "switch":
+        assert user.turn_range_radps == math.inf
+        return
+    assert user.turn_range_radps == max(abs(w) for _, w in SWITCH)
+    rng = np.random.default_rng(5)
+    poses = [((problem.start_xy_m[0], problem.start_xy_m[1]), rng.uniform(-3, 3)) for _ in range(200)]
+    assert np.abs(_commands(user, poses)[:, 1]).max() == pytest.approx(user.turn_range_radps)
+
+
 def test_drift_builds_a_bias_and_loses_gain(gallery):
     problem, field = gallery
     poses = _poses(problem, 1) * (30 * 20)

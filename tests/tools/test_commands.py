@@ -1,6 +1,7 @@
 """What the commands do for a user: refusals that explain, figures, tables, recorded settings."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -284,6 +285,10 @@ def test_the_blend_options_reach_the_assist_and_its_record(command):
     s = assist_settings(given, "blend")
     assert s.lag_max_s == 0.5 and s.agreement_time_s == 0.8 and s.mode == "blend"
     assert assist_record(given) == {"assist_release_s": 0.8, "assist_tolerance_rad": 0.8, "assist_max_lag_s": 0.5}
+    assert assist_settings(default, "blend").turn_range_radps == math.inf
+    switch = build_parser().parse_args([*base, "--assist-turn-range-radps", "0.8"])
+    assert assist_settings(switch, "blend").turn_range_radps == 0.8
+    assert assist_record(switch)["assist_turn_range_radps"] == 0.8
 
 
 def test_teleop_says_when_and_how_long_the_footprint_check_stopped_the_chair(tmp_path):

@@ -463,6 +463,16 @@ CASES = [
     ),
     ("assist lag nan", lambda t: assist_eval(t, "--assist-max-lag-s", "nan"), ["--assist-max-lag-s", "finite"]),
     ("assist lag 2 s", lambda t: assist_eval(t, "--assist-max-lag-s", "2"), ["--assist-max-lag-s", "1.2"]),
+    (
+        "assist turn range 0",
+        lambda t: assist_eval(t, "--assist-turn-range-radps", "0"),
+        ["--assist-turn-range-radps", "> 0"],
+    ),
+    (
+        "assist turn range inf",
+        lambda t: assist_eval(t, "--assist-turn-range-radps", "inf"),
+        ["--assist-turn-range-radps", "finite"],
+    ),
     ("assist-eval severity 2", lambda t: assist_eval(t, "--severity", "2"), ["--severity", "between 0 and 1"]),
     ("assist-eval severity nan", lambda t: assist_eval(t, "--severity", "nan"), ["--severity", "finite"]),
     ("assist-eval 0 starts", lambda t: assist_eval(t, "--starts", "0"), ["--starts"]),
