@@ -97,8 +97,11 @@ class TravelFitSettings:
         features, and its drive 0.3 m apart; this one ends 1e-12 noise in the targets within
         5e-7 (keep right) to 5.5e-5 (wall following) of the same weights.
     cells_learn : LearnSettings
-        The per-cell fit's: the looser rule and a budget of 300. It has a drift per free cell,
-        and on lounge_v it is still improving after 3000 evaluations, and 1e-12 noise ends it
+        The per-cell fit's: the looser rule and a budget of 300 evaluations. Its wall-time
+        limit of an hour only stops a runaway: a limit that a busy machine reaches changes the
+        result (a limit of 120 s stopped the office's fit at 228 evaluations instead of 252 on
+        a loaded machine). It has a drift per free cell, and on lounge_v it is still improving
+        after 3000 evaluations, and 1e-12 noise ends it
         (by this rule, or run on, by L-BFGS's line search) at points and losses that differ, so
         its result there depends on the machine (README, "Known limitations").
     """
@@ -117,7 +120,9 @@ class TravelFitSettings:
         )
     )
     cells_learn: LearnSettings = field(
-        default_factory=lambda: LearnSettings(threshold=0.0, max_evaluations=300, stall_window=25, stall_rtol=1e-4)
+        default_factory=lambda: LearnSettings(
+            threshold=0.0, max_evaluations=300, max_seconds=3600.0, stall_window=25, stall_rtol=1e-4
+        )
     )
 
     def __post_init__(self) -> None:

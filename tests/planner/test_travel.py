@@ -213,3 +213,26 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
     assert fitted.profile.spec == spec and fitted.profile.fwd.shape == (spec.n_even,)
     with pytest.raises(ValueError, match="spec must be a TravelSpec"):
         TravelFitSettings(spec={"centres_m": (0.0,)})
+
+
+def test_a_busy_machine_does_not_change_a_per_cell_fit(rng, monkeypatch):
+    """Both fits are bounded by evaluations and a stall rule, so a slow clock (a busy machine)
+    must not stop them early: with a clock that advances a second a reading, the per-cell fit
+    ends where it ends with the real one. (With a 120 s limit, a busy machine stopped the
+    office's fit early: 228 evaluations against 252, 2026-12-24.)"""
+    import itertools
+
+    from hfnav.planner import learn
+    from hfnav.planner.travel_fit import fit_travel_cells
+
+    occ, goal = _room(rng)
+    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(), allow_blocked=True)
+    scenes = [TravelScene(occ, goal, 0.1, sup)]
+    real = fit_travel_cells(scenes)
+    clock = itertools.count(0.0, 1.0)
+    monkeypatch.setattr(learn.time, "perf_counter", lambda: next(clock))
+    busy = fit_travel_cells(scenes)
+    assert busy.seconds > 120  # the slow clock passed the old limit
+    assert busy.evaluations == real.evaluations and busy.stop_reason == real.stop_reason
+    np.testing.assert_array_equal(busy.profile.residual, real.profile.residual)
