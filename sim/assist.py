@@ -120,7 +120,7 @@ the learned profile; `default_rng([7, 25])` for the starts): the switch
 driver's median time ratio per scene went from 1.26, 1.47 and 1.32 (office_v, lounge_v,
 gallery_v) to 1.22, 1.35 and 1.25 at severity 1, and from 1.20, 1.30 and 1.21 to 1.20, 1.30
 and 1.24 at severity 0.5, all 60 drives reaching the goal without a collision either way (the
-other drivers are not affected).
+other drivers' input has no range, so the comparison is theirs as before).
 
 Intent (:class:`GoalBelief`): a Bayesian filter over candidate goals ``g_1 .. g_N`` (a hidden
 Markov model whose goal may switch). Each tick the belief ``b`` first mixes toward uniform,
