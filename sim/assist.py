@@ -65,8 +65,8 @@ Modes (``AssistSettings.mode``)
             more, so the lag that explains their late answers was believed less often (every
             lag differed from them by more than the cost's cap; on 44% of the blend's ticks in
             the 30 validation drives of the severity-1 switch driver, against 79% compared
-            within the range) and the help fell away as they overshot: they weaved. A joystick or the keys reach the chair's own limit, so for
-            them nothing is clipped.
+            within the range) and the help fell away as they overshot: they weaved. A joystick
+            or the keys reach the chair's own limit, so for them nothing is clipped.
 
             A non-finite command is a stop, in every mode.
 
@@ -113,10 +113,10 @@ never arrived), at a median 1.41x the ideal time (1.80x before; 1.47x with no la
 the delayed driver in 30 of 30 at 1.14x, as before; on the three-start drives every driver was
 within 0.005x of before (switch 1.20x; the ideal driver's command changed on 1.5% of ticks).
 ``lag_max_s`` (1.2 s, above the slowest simulated reaction), ``lag_time_s`` (5 s),
-``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept. ``turn_range_radps``
-is the input's own (the simulated switch's fastest command, 0.8 rad/s), not swept; comparing
-within it was checked last, on the validation scenes with ten fresh starts each (the blend on
-the learned profile; `default_rng([7, 25])` for the starts): the switch
+``lag_gain`` (0.5) and ``lag_cap_radps`` (0.5) were set by reasoning, not swept.
+``turn_range_radps`` is the input's own (the simulated switch's fastest command, 0.8 rad/s),
+not swept. Comparing within it was checked last, on the validation scenes with ten fresh starts
+each (the blend on the learned profile; ``default_rng([7, 25])`` for the starts): the switch
 driver's median time ratio per scene went from 1.26, 1.47 and 1.32 (office_v, lounge_v,
 gallery_v) to 1.22, 1.35 and 1.25 at severity 1, and from 1.20, 1.30 and 1.21 to 1.20, 1.30
 and 1.24 at severity 0.5, all 60 drives reaching the goal without a collision either way (the
@@ -167,6 +167,7 @@ __all__ = [
     "GoalBelief",
     "build_assistant",
     "candidate_fields",
+    "givable_turn",
 ]
 
 ASSIST_MODES = ("off", "safety", "blend")
