@@ -216,7 +216,7 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
 
 
 def test_a_busy_machine_does_not_change_a_per_cell_fit(rng, monkeypatch):
-    """Both fits are bounded by evaluations and a stall rule, so a slow clock (a busy machine)
+    """The per-cell fit is bounded by evaluations and a stall rule, so a slow clock (a busy machine)
     must not stop them early: with a clock that advances a second a reading, the per-cell fit
     ends where it ends with the real one. (With a 120 s limit, a busy machine stopped the
     office's fit early: 228 evaluations against 252, 2026-12-24.)"""

@@ -437,27 +437,33 @@ def test_a_late_user_who_turns_on_the_spot_or_reverses_then_drives_on_keeps_auth
     assert turned < math.radians(30)
 
 
-def test_a_late_drivers_turn_on_the_spot_is_steadied(one_goal):
-    """The simulated driver who reacts 1 s late (sim/users.py, severity 1), starting faced away
-    from the way, turns on the spot back and forth without end (the heading loop's gain times
-    the lag exceeds pi/2) and never leaves the start. The blend, braking the turn once it has
-    learnt the lag, steadies it, and the chair drives off toward the goal."""
+def _simulated(problem, model="switch", severity=1.0):
+    """A simulated driver of sim/users.py toward ``problem``'s goal, as a ``user(t, xy, yaw)``."""
     from types import SimpleNamespace
 
     from hfnav.planner.field import solve_field
     from hfnav.sim.users import make_user
 
-    field = solve_field(one_goal.cspace.occupied, one_goal.goal)
+    driver = make_user(problem, solve_field(problem.cspace.occupied, problem.goal), model, severity,
+                       np.random.default_rng(0))  # fmt: skip
+
+    def user(t, xy, yaw):
+        latch = driver.poll(t, SimpleNamespace(xy_m=xy, yaw_rad=yaw))
+        return latch.v_mps, latch.omega_radps
+
+    return user, driver
+
+
+def test_a_late_drivers_turn_on_the_spot_is_steadied(one_goal):
+    """The simulated driver who reacts 1 s late (sim/users.py, severity 1), starting faced away
+    from the way, turns on the spot back and forth without end (the heading loop's gain times
+    the lag exceeds pi/2) and never leaves the start. The blend, braking the turn once it has
+    learnt the lag, steadies it, and the chair drives off toward the goal."""
     for yaw0 in (2.5, -2.0, 3.0):
         reached_x = {}
         for max_weight in (0.0, 0.85):
             assistant = build_assistant(one_goal, AssistSettings(mode="blend", max_weight=max_weight))
-            driver = make_user(one_goal, field, "delay", 1.0, np.random.default_rng(0))
-
-            def user(t, xy, yaw, driver=driver):
-                latch = driver.poll(t, SimpleNamespace(xy_m=xy, yaw_rad=yaw))
-                return latch.v_mps, latch.omega_radps
-
+            user, _ = _simulated(one_goal, "delay")
             steps = _drive(assistant, (1.5, 3.0), yaw0, user, 12.0)
             reached_x[max_weight] = steps[-1][1][0]
         assert reached_x[0.0] < 2.0, yaw0  # still at the start (x = 1.5 m)
@@ -563,23 +569,6 @@ def test_a_late_user_once_released_stays_released(one_goal, rate_radps, within_t
     rates = np.array([s.executed[1] for s, _, _ in turn])
     released = int(np.argmax(rates >= 0.85 * rate_radps))
     assert 0 < released <= within_ticks and rates[released:].min() >= 0.85 * rate_radps
-
-
-def _simulated(problem, model="switch", severity=1.0):
-    """A simulated driver of sim/users.py toward ``problem``'s goal, as a ``user(t, xy, yaw)``."""
-    from types import SimpleNamespace
-
-    from hfnav.planner.field import solve_field
-    from hfnav.sim.users import make_user
-
-    driver = make_user(problem, solve_field(problem.cspace.occupied, problem.goal), model, severity,
-                       np.random.default_rng(0))  # fmt: skip
-
-    def user(t, xy, yaw):
-        latch = driver.poll(t, SimpleNamespace(xy_m=xy, yaw_rad=yaw))
-        return latch.v_mps, latch.omega_radps
-
-    return user, driver
 
 
 @pytest.mark.parametrize("yaw0", [2.5, -2.0, 1.0])
