@@ -11,6 +11,10 @@ streamline would cross an obstacle or stops making progress, extraction falls ba
 discrete steepest-ascent chain of ``u`` over the four neighbours, which reaches a goal from
 every cell that has a strictly better neighbour, as every goal-connected cell of a harmonic
 field does (the maximum principle).
+
+Optionally (``PathSettings.final_approach_cell``), a path ends with a straight segment to the
+nearest goal cell once it comes within that distance of it and the segment crosses only
+goal-connected cells: a streamline can swing past a goal before it reaches it.
 """
 
 from __future__ import annotations
@@ -135,17 +139,23 @@ class PathSettings:
         cell of higher u.
     max_length_factor : float
         Give the streamline at most this many steps per reachable cell before falling back.
+    final_approach_cell : float
+        Within this distance (cells) of a goal cell that a straight, goal-connected segment
+        reaches, end with that segment. 0 follows the streamline to the end.
     """
 
     step_cell: float = 0.25
     stall_cells: float = 3.0
     max_length_factor: float = 4.0
+    final_approach_cell: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 < self.step_cell <= 0.5:
             raise ValueError(f"step_cell must be in (0, 0.5], got {self.step_cell}")
         if self.stall_cells <= 0 or self.max_length_factor <= 0:
             raise ValueError("stall_cells and max_length_factor must be > 0")
+        if not 0 <= self.final_approach_cell < np.inf:
+            raise ValueError(f"final_approach_cell must be finite and >= 0, got {self.final_approach_cell}")
 
 
 @dataclass(frozen=True)
@@ -247,9 +257,24 @@ def extract_path(
         points.append(np.array([cell[1], cell[0]], dtype=float))
         return PathResult(np.array(points), True)
 
+    reach = settings.final_approach_cell
+    goal_xy = np.argwhere(field.goal)[:, ::-1].astype(float) if reach > 0 else np.zeros((0, 2))
+
+    def straight_in(p):
+        """The nearest goal cell's centre within ``reach`` of ``p`` in a straight free line, or None."""
+        near = goal_xy[np.abs(goal_xy - p).max(axis=1) <= reach]
+        if len(near) == 0:
+            return None
+        g = near[np.argmin(np.hypot(*(near - p).T))]
+        return g if np.hypot(*(g - p)) <= reach and free_segment(p, g) else None
+
     for _ in range(max_steps):
         if field.goal[cell]:
             return finish(points)
+        g = straight_in(p) if reach > 0 else None
+        if g is not None:
+            points.append(g)
+            return PathResult(np.array(points), True)
         k1 = _interpolate(direction_p, usable_p, p)
         if k1 is None:
             break

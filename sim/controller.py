@@ -57,6 +57,10 @@ class ControllerSettings:
     min_speed_fraction: float = 0.3
     approach_decel_mps2: float = 0.5
     replan_deviation_m: float = 0.25
+    # The plan's last metres: within this of the goal, with a straight free line to it, the
+    # plan runs straight in instead of following the field's streamline (which, on a learned
+    # field, can swing past the goal and back: README, Known limitations). 0: the streamline.
+    final_approach_m: float = 0.75
     stuck_time_s: float = 10.0
     footprint_check: bool = True
     check_horizon_s: float = 1.2
@@ -77,6 +81,8 @@ class ControllerSettings:
             raise ValueError("need 0 <= full_speed_heading_rad < stop_heading_rad")
         if not 0 <= self.min_speed_fraction <= 1:
             raise ValueError("min_speed_fraction must be in [0, 1]")
+        if not 0.0 <= self.final_approach_m <= 20.0:
+            raise ValueError(f"final_approach_m must be in [0, 20] m, got {self.final_approach_m}")
         if not 2 <= self.rollout_samples <= 100:
             raise ValueError(f"rollout_samples must be in [2, 100], got {self.rollout_samples}")
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from hfnav.planner.field import HarmonicField
 from hfnav.planner.metrics import hausdorff, mean_deviation
-from hfnav.planner.policy import descent_directions, extract_path
+from hfnav.planner.policy import PathSettings, descent_directions, extract_path
 from hfnav.sim.controller import (
     PathTracker,
     check_clearance,
@@ -100,9 +100,11 @@ class EpisodeResult:
 
 
 def plan_path_xy_m(problem: PlanningProblem, hfield: HarmonicField, xy_m, directions=None) -> np.ndarray:
-    """The field's path from ``xy_m`` to a goal, in world metres (n, 2)."""
+    """The field's path from ``xy_m`` to a goal, in world metres (n, 2), running straight in over
+    the scenario's ``[controller] final_approach_m``."""
     grid = problem.cspace
-    res = extract_path(hfield, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), directions=directions)
+    settings = PathSettings(final_approach_cell=problem.scenario.controller.final_approach_m / grid.resolution_m)
+    res = extract_path(hfield, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), settings=settings, directions=directions)
     path = grid.xy_cell_to_xy_m(res.xy_cell)
     path[0] = xy_m
     return path

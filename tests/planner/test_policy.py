@@ -3,6 +3,7 @@ import pytest
 
 from hfnav.planner.field import solve_field
 from hfnav.planner.policy import (
+    PathSettings,
     UnreachableError,
     descent_directions,
     discrete_chain,
@@ -44,6 +45,10 @@ def test_property_valid_fraction_is_one_and_paths_reach_goals(rng):
             if not f.reachable[tuple(start_cell)]:
                 start = np.array([j, i], float)
             _assert_path_ok(f, extract_path(f, start, directions=d))
+            reach = float(rng.uniform(1.0, 8.0))
+            res = extract_path(f, start, directions=d, settings=PathSettings(final_approach_cell=reach))
+            _assert_path_ok(f, res)
+            assert np.hypot(*(res.xy_cell[-1] - res.xy_cell[-2])) <= reach + 1e-9 or len(res.xy_cell) == 2
 
 
 def test_validity_counts_flat_phi_form_as_invalid(rng):
@@ -89,3 +94,58 @@ def test_segment_cells_exact():
     # A diagonal step that clips a corner visits the cell it clips.
     cells = segment_cells(np.array([0.4, 0.0]), np.array([0.7, 0.6]))
     assert [0, 1] in cells.tolist() and [1, 1] in cells.tolist()
+
+
+def _swirl_field():
+    """A room whose field circles its goal: a drift round a point 3 cells east of the goal."""
+    from hfnav.planner.travel import drift_params
+
+    occ = np.zeros((21, 21), bool)
+    occ[0] = occ[-1] = occ[:, 0] = occ[:, -1] = True
+    goal = np.zeros_like(occ)
+    goal[10, 10] = True
+    ii, jj = np.mgrid[:21, :21]
+    x, y = jj - 13.0, ii - 10.0
+    r = np.maximum(np.hypot(x, y), 1e-9)
+    lateral = np.stack([np.zeros((21, 21)), np.ones((21, 21))])  # (forward, left) drift
+    return solve_field(occ, goal, drift_params(lateral, np.stack([-x / r, -y / r]))), goal
+
+
+def test_final_approach_runs_straight_in_where_the_streamline_swings_past():
+    f, goal = _swirl_field()
+    start = np.array([10.0, 18.0])  # north of the goal: the streamline curls round it
+    swing = extract_path(f, start).xy_cell
+    straight = extract_path(f, start, settings=PathSettings(final_approach_cell=5.0)).xy_cell
+    _assert_path_ok(f, extract_path(f, start, settings=PathSettings(final_approach_cell=5.0)))
+
+    def arc_inside(path, r):
+        inside = np.hypot(*(path - [10.0, 10.0]).T) <= r
+        k = int(np.argmax(inside))
+        return float(np.hypot(*np.diff(path[k:], axis=0).T).sum()), float(np.hypot(*(path[k] - [10.0, 10.0])))
+
+    arc, entry = arc_inside(swing, 5.0)
+    assert arc > 1.8 * entry  # the case is one the streamline swings in
+    arc, entry = arc_inside(straight, 5.0)
+    assert arc <= entry + 0.3  # one step of 0.25 cell past the 5-cell circle, then straight
+    np.testing.assert_array_equal(straight[-1], [10.0, 10.0])
+    # Until it comes within reach, the path is the streamline's.
+    k = len(straight) - 2
+    np.testing.assert_allclose(straight[: k + 1], swing[: k + 1])
+
+
+def test_final_approach_never_cuts_through_a_wall():
+    occ = np.zeros((12, 12), bool)
+    occ[0] = occ[-1] = occ[:, 0] = occ[:, -1] = True
+    occ[1:9, 6] = True  # a wall between the start's side and the goal's, open at its north end
+    goal = np.zeros_like(occ)
+    goal[2, 8] = True
+    f = solve_field(occ, goal)
+    res = extract_path(f, np.array([4.0, 2.0]), settings=PathSettings(final_approach_cell=20.0))
+    _assert_path_ok(f, res)
+    assert res.xy_cell[:, 1].max() > 8.5  # round the wall's end, not through it
+
+
+def test_final_approach_must_be_finite_and_not_negative():
+    for bad in (-1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="final_approach_cell"):
+            PathSettings(final_approach_cell=bad)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hfnav.planner.field import solve_field
-from hfnav.sim.episode import random_starts, run_episode
+from hfnav.sim.episode import plan_path_xy_m, random_starts, run_episode
 from hfnav.sim.learning import learn_profile, load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
@@ -111,3 +111,28 @@ def test_a_path_that_ends_short_of_the_goal_is_not_counted_as_reaching_it():
     # The same chair on the field's own path does reach the goal.
     ok = run_episode(problem, field, label="g", start_xy_m=start, start_yaw_rad=0.0)
     assert ok.end_reason == "goal" and ok.reached_goal
+
+
+def _with_final_approach(problem, final_approach_m):
+    sc = problem.scenario
+    return replace(problem, scenario=replace(sc, controller=replace(sc.controller, final_approach_m=final_approach_m)))
+
+
+def test_the_plan_runs_straight_in_over_the_scenarios_final_approach():
+    problem = _problem("office")
+    field = solve_field(problem.cspace.occupied, problem.goal)
+    goal_xy = problem.goal_xy_m[0]
+    rng = np.random.default_rng(11)
+    for xy, _ in random_starts(problem, 6, rng):
+        stream = plan_path_xy_m(_with_final_approach(problem, 0.0), field, xy)
+        plan = plan_path_xy_m(problem, field, xy)
+        reach = problem.scenario.controller.final_approach_m
+        assert reach == 0.75
+        # The same streamline until its first point within reach of the goal's cell, then one segment.
+        centre = problem.cspace.ij_to_xy_m(problem.cspace.xy_m_to_ij(goal_xy)[None])[0]
+        inside = np.flatnonzero(np.hypot(*(stream - centre).T) <= reach + 1e-9)
+        k = int(inside[0])
+        assert len(plan) == k + 2
+        np.testing.assert_allclose(plan[: k + 1], stream[: k + 1], atol=1e-9)
+        np.testing.assert_allclose(plan[-1], centre, atol=1e-9)
+        assert np.hypot(*(plan[-1] - plan[-2])) <= reach + 1e-9

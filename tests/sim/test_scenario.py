@@ -61,6 +61,8 @@ def test_minimal_scenario_and_goal_lists(tmp_path):
         (lambda t: t + "\n[controller]\nrollout_samples = 1\n", "rollout_samples must be in [2, 100]"),
         (lambda t: t + "\n[controller]\nrollout_samples = 2.5\n", "rollout_samples"),
         (lambda t: t + "\n[controller]\ncomfort_first = 1\n", "comfort_first"),
+        (lambda t: t + "\n[controller]\nfinal_approach_m = -0.5\n", "final_approach_m must be in [0, 20] m"),
+        (lambda t: t + "\n[controller]\nfinal_approach_m = inf\n", "'controller.final_approach_m' must be finite"),
         (lambda t: t.replace('name = "t"', ""), "missing 'name'"),
         (lambda t: t + "\n[[demos]]\nfile = 'a.csv'\ncells_rc = [[1, 2], [2, 3]]\n", "exactly one of file or cells_rc"),
         (lambda t: t + "\n[learn.supervision]\nmode = 'blob'\n", "mode must be"),
