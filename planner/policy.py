@@ -12,9 +12,10 @@ discrete steepest-ascent chain of ``u`` over the four neighbours, which reaches 
 every cell that has a strictly better neighbour, as every goal-connected cell of a harmonic
 field does (the maximum principle).
 
-Optionally (``PathSettings.final_approach_cell``), a path ends with a straight segment to the
-nearest goal cell once it comes within that distance of it and the segment crosses only
-goal-connected cells: a streamline can swing past a goal before it reaches it.
+Optionally (``PathSettings.final_approach_cell``), a streamline ends with a straight segment to
+the goal cell nearest it once it comes within that distance of that cell and the segment
+crosses only goal-connected cells (a streamline can swing past a goal before it reaches it); a
+path that falls back to the discrete chain ends as the chain does.
 """
 
 from __future__ import annotations
@@ -258,15 +259,29 @@ def extract_path(
         return PathResult(np.array(points), True)
 
     reach = settings.final_approach_cell
-    goal_xy = np.argwhere(field.goal)[:, ::-1].astype(float) if reach > 0 else np.zeros((0, 2))
+    goal_ij = np.argwhere(field.goal) if reach > 0 else np.zeros((0, 2), int)
+    window = int(np.ceil(reach)) + 1
 
     def straight_in(p):
-        """The nearest goal cell's centre within ``reach`` of ``p`` in a straight free line, or None."""
-        near = goal_xy[np.abs(goal_xy - p).max(axis=1) <= reach]
+        """The centre (x, y) of the goal cell nearest ``p``, if it lies within ``reach`` and a
+        straight segment to it crosses only usable cells; otherwise None (no other goal cell
+        is tried)."""
+        if len(goal_ij) > 4 * window * window:  # a large goal region: look only around p
+            i, j = int(np.floor(p[1] + 0.5)), int(np.floor(p[0] + 0.5))
+            i0, j0 = max(i - window, 0), max(j - window, 0)
+            near = np.argwhere(field.goal[i0 : i + window + 1, j0 : j + window + 1]) + [i0, j0]
+        else:
+            near = goal_ij
         if len(near) == 0:
             return None
-        g = near[np.argmin(np.hypot(*(near - p).T))]
-        return g if np.hypot(*(g - p)) <= reach and free_segment(p, g) else None
+        xy = near[:, ::-1].astype(float)
+        g = xy[np.argmin(np.hypot(*(xy - p).T))]
+        if np.hypot(*(g - p)) > reach:
+            return None
+        # A segment through a cell corner touches only two of its four cells: check it shifted
+        # a hair to either side too, so that it never slips between two diagonal obstacles.
+        side = 1e-6 * np.array([p[1] - g[1], g[0] - p[0]]) / max(float(np.hypot(*(g - p))), 1e-12)
+        return g if all(free_segment(p + o, g + o) for o in (0.0, side, -side)) else None
 
     for _ in range(max_steps):
         if field.goal[cell]:

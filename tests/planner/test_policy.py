@@ -45,10 +45,15 @@ def test_property_valid_fraction_is_one_and_paths_reach_goals(rng):
             if not f.reachable[tuple(start_cell)]:
                 start = np.array([j, i], float)
             _assert_path_ok(f, extract_path(f, start, directions=d))
+            base = extract_path(f, start, directions=d)
             reach = float(rng.uniform(1.0, 8.0))
             res = extract_path(f, start, directions=d, settings=PathSettings(final_approach_cell=reach))
             _assert_path_ok(f, res)
-            assert np.hypot(*(res.xy_cell[-1] - res.xy_cell[-2])) <= reach + 1e-9 or len(res.xy_cell) == 2
+            # The streamline's points up to where it turns straight in, then one segment within reach.
+            n = len(res.xy_cell)
+            np.testing.assert_array_equal(res.xy_cell[:-1], base.xy_cell[: n - 1])
+            if n < len(base.xy_cell):
+                assert np.hypot(*(res.xy_cell[-1] - res.xy_cell[-2])) <= reach + 1e-9
 
 
 def test_validity_counts_flat_phi_form_as_invalid(rng):
@@ -143,6 +148,45 @@ def test_final_approach_never_cuts_through_a_wall():
     res = extract_path(f, np.array([4.0, 2.0]), settings=PathSettings(final_approach_cell=20.0))
     _assert_path_ok(f, res)
     assert res.xy_cell[:, 1].max() > 8.5  # round the wall's end, not through it
+
+
+def test_final_approach_never_slips_between_diagonal_obstacles():
+    """A straight segment through a cell corner touches two of its four cells; the two it misses
+    are blocked here (a staircase wall whose cells meet only at corners, open at its south end)."""
+    occ = np.zeros((14, 14), bool)
+    occ[0] = occ[-1] = occ[:, 0] = occ[:, -1] = True
+    for i in range(1, 9):
+        occ[i, 8 - i] = True  # cells with i + j = 8
+    occ[1, 7] = occ[1, 6] = False
+    goal = np.zeros_like(occ)
+    goal[5, 6] = True
+    f = solve_field(occ, goal)
+    start = np.array([4.0, 3.0])  # cell (3, 4): the segment to (6, 5) passes the corner of (3, 5) and (4, 4)
+    res = extract_path(f, start, settings=PathSettings(final_approach_cell=3.0))
+    _assert_path_ok(f, res)
+    assert len(res.xy_cell) > 2  # round the wall, not through the corner
+    for a, b in zip(res.xy_cell[:-1], res.xy_cell[1:], strict=True):
+        for side in (1e-6, -1e-6):
+            n = side * np.array([a[1] - b[1], b[0] - a[0]]) / max(np.hypot(*(b - a)), 1e-12)
+            ij = segment_cells(a + n, b + n)
+            assert f.reachable[ij[:, 0], ij[:, 1]].all()
+
+
+def test_final_approach_takes_the_nearest_goal_cell_of_a_region():
+    occ = np.zeros((30, 40), bool)
+    occ[0] = occ[-1] = occ[:, 0] = occ[:, -1] = True
+    goal = np.zeros_like(occ)
+    goal[2:28, 30:38] = True  # a goal region of 208 cells: the windowed look-up
+    goal[15, 5] = True  # and a lone goal cell, first in row-major order near the start
+    f = solve_field(occ, goal)
+    start = np.array([26.5, 14.2])  # 3.5 cells from the region's nearest cell, (14, 30)
+    res = extract_path(f, start, settings=PathSettings(final_approach_cell=5.0))
+    _assert_path_ok(f, res)
+    np.testing.assert_array_equal(res.xy_cell, [start, [30.0, 14.0]])  # straight in from the start
+    far = extract_path(f, np.array([12.0, 14.0]), settings=PathSettings(final_approach_cell=5.0))
+    _assert_path_ok(f, far)
+    assert np.hypot(*(far.xy_cell[-1] - [5.0, 15.0])) < 1e-9  # the lone cell, 7.07 cells off, is out of reach
+    assert np.hypot(*(far.xy_cell[-1] - far.xy_cell[-2])) <= 5.0 + 1e-9
 
 
 def test_final_approach_must_be_finite_and_not_negative():
