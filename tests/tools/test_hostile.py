@@ -219,6 +219,16 @@ CASES = [
     ),
     # -- scenario values --------------------------------------------------------------------
     ("unknown occupancy method", run_with(SCENE + '[grid]\noccupancy = "exact"\n'), ["'grid.occupancy'", "centre"]),
+    (
+        "negative final approach",
+        run_with(GRID + "[controller]\nfinal_approach_m = -1.0\n"),
+        ["final_approach_m", "[0, 20]"],
+    ),
+    (
+        "final approach not finite",
+        run_with(GRID + "[controller]\nfinal_approach_m = nan\n"),
+        ["final_approach_m", "finite"],
+    ),
     ("model ray spacing of 0", run_with(SCENE + "[grid]\nmodel_sample_m = 0\n"), ["'grid.model_sample_m'", "> 0"]),
     ("model ray spacing as text", run_with(SCENE + '[grid]\nmodel_sample_m = "2 cm"\n'), ["'grid.model_sample_m'"]),
     (
