@@ -120,8 +120,9 @@ def test_final_approach_runs_straight_in_where_the_streamline_swings_past():
     f, goal = _swirl_field()
     start = np.array([10.0, 18.0])  # north of the goal: the streamline curls round it
     swing = extract_path(f, start).xy_cell
-    straight = extract_path(f, start, settings=PathSettings(final_approach_cell=5.0)).xy_cell
-    _assert_path_ok(f, extract_path(f, start, settings=PathSettings(final_approach_cell=5.0)))
+    res = extract_path(f, start, settings=PathSettings(final_approach_cell=5.0))
+    _assert_path_ok(f, res)
+    straight = res.xy_cell
 
     def arc_inside(path, r):
         inside = np.hypot(*(path - [10.0, 10.0]).T) <= r

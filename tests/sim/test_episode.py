@@ -124,12 +124,13 @@ def test_the_plan_runs_straight_in_over_the_scenarios_final_approach():
     goal_xy = problem.goal_xy_m[0]
     reach = problem.scenario.controller.final_approach_m
     assert reach == 0.75  # the shipped default, as the README's scenario reference gives it
+    centre = problem.cspace.ij_to_xy_m(problem.cspace.xy_m_to_ij(goal_xy)[None])[0]  # the goal cell's
+    streamline_only = _with_final_approach(problem, 0.0)
     rng = np.random.default_rng(11)
     for xy, _ in random_starts(problem, 6, rng):
-        stream = plan_path_xy_m(_with_final_approach(problem, 0.0), field, xy)
+        stream = plan_path_xy_m(streamline_only, field, xy)
         plan = plan_path_xy_m(problem, field, xy)
         # The same streamline until its first point within reach of the goal's cell, then one segment.
-        centre = problem.cspace.ij_to_xy_m(problem.cspace.xy_m_to_ij(goal_xy)[None])[0]
         inside = np.flatnonzero(np.hypot(*(stream - centre).T) <= reach + 1e-9)
         k = int(inside[0])
         assert len(plan) == k + 2
