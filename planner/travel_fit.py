@@ -36,6 +36,7 @@ from hfnav.planner.travel import (
 )
 
 __all__ = [
+    "CELLS_SUPERVISION",
     "TRAVEL_SUPERVISION",
     "TravelFit",
     "TravelFitSettings",
@@ -44,8 +45,11 @@ __all__ = [
     "fit_travel_model",
 ]
 
-# Chosen on the validation pairs (scenarios/transfer/pairs.toml), never on the test cases.
+# The supervision tubes, chosen on the validation pairs (scenarios/transfer/pairs.toml), never on
+# the test cases: the features model's by its own sweep (sim/transfer.py's TUBE_GRID); the per-cell
+# profile keeps the tube it was validated with (its sweep, CELLS_GRID, is of its penalties only).
 TRAVEL_SUPERVISION = SupervisionSettings(mode="tube", radius_cell=4.0, pull=0.5)
+CELLS_SUPERVISION = SupervisionSettings(mode="tube", radius_cell=4.0, pull=0.5)
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,11 @@ class TravelFitSettings:
         demonstrations say nothing, a model should drive as the generic field does. 0 turns it off.
     background_stride : int
     spec : TravelSpec
-        The features' radial bases and look-ahead lengths (chosen on the validation cases with
-        the rest: ``sim/transfer.py``'s ``SPEC_GRID``).
+        The features model's radial bases and look-ahead lengths (chosen on the validation cases
+        with the rest: ``sim/transfer.py``'s ``SPEC_GRID``).
+    cells_spec : TravelSpec
+        The same for the feature model inside a per-cell profile: the bases it was validated
+        with (the per-cell sweep is of ``cell_l2`` and ``smooth`` only).
     power : float
         The exponent of eq. 3's ``(1 - cos)^p``. The paper's 3 stresses large errors when every
         cell has its own parameters; fitting a model, ``(1 - cos)^3 ~ angle^6 / 8`` is so flat
@@ -114,6 +121,7 @@ class TravelFitSettings:
     background_stride: int = 2
     power: float = 3.0
     spec: TravelSpec = field(default_factory=TravelSpec)
+    cells_spec: TravelSpec = field(default_factory=TravelSpec)
     learn: LearnSettings = field(
         default_factory=lambda: LearnSettings(
             threshold=0.0, max_evaluations=3000, max_seconds=3600.0, stall_window=100, stall_rtol=1e-7
@@ -130,8 +138,9 @@ class TravelFitSettings:
             raise ValueError("l2, chiral_l2, cell_l2 and smooth must be >= 0")
         if not self.power >= 1:
             raise ValueError(f"power must be >= 1, got {self.power}")
-        if not isinstance(self.spec, TravelSpec):
-            raise ValueError(f"spec must be a TravelSpec, got {type(self.spec).__name__}")
+        for name in ("spec", "cells_spec"):
+            if not isinstance(getattr(self, name), TravelSpec):
+                raise ValueError(f"{name} must be a TravelSpec, got {type(getattr(self, name)).__name__}")
 
 
 @dataclass
@@ -320,7 +329,7 @@ def cells_objective(
     if any(s.occupied.shape != shape or (s.occupied != scenes[0].occupied).any() for s in scenes):
         raise ValueError("a per-cell profile is learned on one grid: every scene must have the same occupancy")
     prepared = [_Scene(s, settings) for s in scenes]
-    part = _ModelPart(scenes, prepared, spec or settings.spec, settings)
+    part = _ModelPart(scenes, prepared, spec or settings.cells_spec, settings)
     free = ~scenes[0].occupied
     cells = np.flatnonzero(free)
     where = np.full(free.size, -1)

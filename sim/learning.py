@@ -23,6 +23,7 @@ from hfnav.planner.paper_baseline import learn_paper
 from hfnav.planner.profile import KINDS, GridFingerprint, Profile
 from hfnav.planner.transfer import TRANSFER_SUPERVISION, fit_feature_model
 from hfnav.planner.travel_fit import (
+    CELLS_SUPERVISION,
     TRAVEL_SUPERVISION,
     TravelFitSettings,
     TravelScene,
@@ -36,11 +37,20 @@ __all__ = [
     "Demonstration",
     "Learned",
     "check_reaches_goal",
+    "default_supervision",
     "learn_cells",
     "learn_profile",
     "load_demos",
     "supervision_for",
 ]
+
+
+def default_supervision(model: str) -> SupervisionSettings | None:
+    """The supervision a profile kind is fitted on unless told otherwise; ``None`` for
+    ``cells-axis``, which uses its scenario's ``[learn]`` settings."""
+    return {"features-axis": TRANSFER_SUPERVISION, "features": TRAVEL_SUPERVISION, "cells": CELLS_SUPERVISION}.get(
+        model
+    )
 
 
 @dataclass(frozen=True)
@@ -238,8 +248,7 @@ def learn_profile(
                 raise TaskError(
                     f"{p.scenario.path}: a per-cell profile is learned on one grid; {first.scenario.path} has {diff}"
                 )
-    default_sup = TRANSFER_SUPERVISION if model == "features-axis" else TRAVEL_SUPERVISION
-    sups = [(p, supervision_for(p, demos, supervision or default_sup)) for p, demos in items]
+    sups = [(p, supervision_for(p, demos, supervision or default_supervision(model))) for p, demos in items]
     if model == "features-axis":
         try:
             fit = fit_feature_model([(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups])
@@ -260,7 +269,7 @@ def learn_profile(
         names = ", ".join(str(p.scenario.path) for p, _ in items)
         raise LearningError(f"{names}: {exc}") from None
     data = fit.profile.to_arrays()
-    extra = {"fit_settings": asdict(travel), "supervision": asdict(supervision or default_sup)}
+    extra = {"fit_settings": asdict(travel), "supervision": asdict(supervision or default_supervision(model))}
     profile = Profile(model, data=data, provenance=_provenance(items, model, fit, **extra), **common)
     k = len(fit.supervised_cells[0])
     return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, fit.converged, fit.stop_reason, fit.curve,

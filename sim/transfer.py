@@ -42,6 +42,9 @@ from hfnav.sim.profile_safety import clearance_floor_m, footprint_clearance_m
 
 __all__ = [
     "METHODS",
+    "FIT_RTOL",
+    "NO_REGRESSION_M",
+    "OWN_DEMO_SCENES",
     "Case",
     "Pair",
     "admissible",
@@ -50,6 +53,11 @@ __all__ = [
     "evaluate_pair",
     "fit_settings",
     "load_pairs",
+    "fit_change_under_noise",
+    "own_demo_distances",
+    "passes_gates",
+    "random_pair_drives",
+    "spec_variant",
 ]
 
 PAIRS = Path(__file__).resolve().parent.parent / "scenarios" / "transfer" / "pairs.toml"
@@ -126,7 +134,9 @@ def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
     learned = {"_train": (train, None)}
     for method in methods:
         if method in _PROFILE_OF:
-            kw = {"travel": travel, "supervision": supervision} if method in ("transfer", "cells") else {}
+            kw = {"travel": travel} if method in ("transfer", "cells") else {}
+            if method == "transfer":
+                kw["supervision"] = supervision
             t0 = time.perf_counter()
             profile = learn_profile([(train, demos)], _PROFILE_OF[method], **kw).profile
             learned[method] = (profile, time.perf_counter() - t0)
@@ -253,8 +263,8 @@ FEATURE_GRID = tuple(
 )
 CELLS_GRID = tuple({"cell_l2": a, "smooth": b} for a in (1e-2, 1e-1, 1.0, 10.0) for b in (1e-2, 1e-1, 1.0, 10.0))
 # The features' bases (TravelSpec), swept after the fit's weights above, with those at the shipped
-# values: each variant changes one aspect of the default (the first), the distance bases with the
-# width or the reach that goes with them.
+# values: each variant changes one aspect of the shipped bases (the first), the distance bases with
+# the width or the reach that goes with them.
 SPEC_VARIANTS = {
     "6 centres to 2 m, turn over 1 m": {},
     "turn over 0.5 m": {"turn_horizon_m": 0.5},
@@ -264,6 +274,13 @@ SPEC_VARIANTS = {
     "looking 4 m": {"max_distance_m": 4.0, "centres_m": (0.0, 0.2, 0.45, 0.8, 1.3, 2.0, 3.0)},
     "goal centres from 0.3 m": {"goal_centres_m": (0.3, 0.8, 1.5, 3.0, 5.0)},
 }
+
+
+def spec_variant(name: str) -> TravelSpec:
+    """The bases of ``SPEC_VARIANTS[name]``: the shipped features bases with that change."""
+    return replace(TravelFitSettings().spec, **SPEC_VARIANTS[name])
+
+
 SPEC_GRID = tuple({"spec": name} for name in SPEC_VARIANTS)
 # The supervision tube the features model is fitted on: its radius (cells) and its pull back onto
 # the demonstration (per cell of offset), with the fit's weights and bases shipped.
@@ -272,12 +289,13 @@ TUBE_GRID = tuple({"radius_cell": r, "pull": p} for r in (2.0, 3.0, 4.0, 6.0) fo
 
 def fit_settings(cfg: dict):
     """The fit and supervision settings of one grid setting: the shipped ones with ``cfg``'s
-    values (``radius_cell`` and ``pull`` are the tube's, ``spec`` names one of ``SPEC_VARIANTS``)."""
+    values (``radius_cell`` and ``pull`` are the features model's tube, ``None`` for the shipped
+    one when ``cfg`` names neither; ``spec`` names one of ``SPEC_VARIANTS``)."""
     tube = {k: cfg[k] for k in ("radius_cell", "pull") if k in cfg}
     fit = {k: v for k, v in cfg.items() if k not in (*tube, "spec")}
     if "spec" in cfg:
-        fit["spec"] = TravelSpec(**SPEC_VARIANTS[cfg["spec"]])
-    return replace(TravelFitSettings(), **fit), replace(TRAVEL_SUPERVISION, **tube)
+        fit["spec"] = spec_variant(cfg["spec"])
+    return replace(TravelFitSettings(), **fit), replace(TRAVEL_SUPERVISION, **tube) if tube else None
 
 
 def _shipped_value(key: str):
@@ -285,28 +303,168 @@ def _shipped_value(key: str):
     if key in ("radius_cell", "pull"):
         return getattr(TRAVEL_SUPERVISION, key)
     if key == "spec":
-        return next((n for n, kw in SPEC_VARIANTS.items() if TravelSpec(**kw) == shipped.spec), "other")
+        return next((n for n in SPEC_VARIANTS if spec_variant(n) == shipped.spec), "other")
     return getattr(shipped, key)
 
 
 def admissible(row: dict) -> bool:
     """Whether a sweep's row may be chosen: every validation drive reached its goal without a
     collision and kept the clearance floor, with a finite score (a row from before the floor was
-    recorded has no ``floor_kept``)."""
-    return bool(row["all_reached"] and row.get("floor_kept", True) and math.isfinite(row["mean_ratio"]))
+    recorded has no ``floor_kept``), and, where they were asked, it passed the gates
+    (:func:`passes_gates`: ``gate_failed`` is None)."""
+    return bool(
+        row["all_reached"]
+        and row.get("floor_kept", True)
+        and row.get("gate_failed") is None
+        and math.isfinite(row["mean_ratio"])
+    )
 
 
-def choose_setting(rows: list[dict], shipped: dict, *, margin: float) -> tuple[dict, dict]:
+def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None) -> tuple[dict, dict]:
     """The best row (lowest ``mean_ratio`` among the :func:`admissible`) and the chosen one: the
     ``shipped`` setting's row if it is admissible and its mean ratio is at most ``1 + margin``
-    times the best's, else the best. ``ValueError`` if no row is admissible."""
-    admissible_rows = [r for r in rows if admissible(r)]
-    if not admissible_rows:
+    times the best's, else the best. ``ValueError`` if no row is admissible.
+
+    ``check(row)``, if given, is a costly further condition (it may record its result in the row,
+    as :func:`passes_gates` does): it is asked of the rows in order of their score until one
+    passes, and of the shipped row before it is kept.
+    """
+    check = check or (lambda row: True)
+    ranked = sorted((r for r in rows if admissible(r)), key=lambda r: r["mean_ratio"])
+    best = next((r for r in ranked if check(r)), None)
+    if best is None:
         raise ValueError("no setting reached every validation goal without collision, keeping the clearance floor")
-    best = min(admissible_rows, key=lambda r: r["mean_ratio"])
-    incumbent = next((r for r in admissible_rows if r["settings"] == shipped), None)
+    incumbent = next((r for r in ranked if r["settings"] == shipped), None)
     keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
-    return best, incumbent if keep else best
+    return best, incumbent if keep and check(incumbent) else best
+
+
+# The gates a features setting must pass before it is chosen, on training scenes and seeded random
+# pairs only (never a test case), asked of the best-scoring settings until one passes:
+# - the no-regression target: each of the shipped scenes with a demonstration of their own
+#   (OWN_DEMO_SCENES) drives, on the features profile learned on it, within NO_REGRESSION_M of it;
+# - the fit does not depend on rounding: 1e-12 relative noise on the three preferences' training
+#   targets (GATE_SEEDS) moves no weight by more than FIT_RTOL of the largest;
+# - every drive on GATE_PAIRS seeded random start and goal pairs per shipped scene, with each
+#   preference's profile, arrives without a collision (the safety target; other pairs than the
+#   bench's learned-profile table).
+OWN_DEMO_SCENES = ("apartment", "office", "lounge", "gallery", "sandbox")
+NO_REGRESSION_M = 0.25
+FIT_RTOL = 1e-3
+GATE_SEEDS = (1, 2, 3)
+GATE_PAIRS = 20
+
+
+def _features_profile(problem, demos, travel, supervision):
+    from hfnav.sim.learning import learn_profile
+
+    return learn_profile([(problem, demos)], "features", travel=travel, supervision=supervision).profile
+
+
+def own_demo_distances(travel: TravelFitSettings, supervision=None) -> dict[str, float]:
+    """Per scene of ``OWN_DEMO_SCENES``: the Hausdorff distance (m) to its demonstration of the
+    drive, from the demonstration's start, on the features profile learned from it with these
+    settings; infinite for a drive that did not reach its goal or touched something."""
+    from hfnav.sim.episode import run_episode
+    from hfnav.sim.learning import load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+
+    out = {}
+    for name in OWN_DEMO_SCENES:
+        problem = build_problem(load_scenario(PAIRS.parent.parent / f"{name}.toml"))
+        demos = load_demos(problem)
+        profile = _features_profile(problem, demos, travel, supervision)
+        field = solve_field(problem.cspace.occupied, problem.goal, problem.profile_params(profile))
+        rec = demos[0].recording
+        ep = run_episode(
+            problem, field, label="features", start_xy_m=rec.xy_m[0], start_yaw_rad=float(rec.yaw_rad[0]),
+            demo_xy_m=rec.xy_m,
+        )  # fmt: skip
+        ok = ep.reached_goal and ep.collisions == 0 and ep.hausdorff_to_demo_m is not None
+        out[name] = round(float(ep.hausdorff_to_demo_m), 4) if ok else float("inf")
+    return out
+
+
+def fit_change_under_noise(
+    travel: TravelFitSettings, supervision=None, *, noise: float = 1e-12, scenes: tuple[str, ...] | None = None
+) -> dict[str, float]:
+    """Per preference's training scene (or those of them named in ``scenes``): the largest change
+    of a features fit's weight, over its largest weight, when its target directions carry
+    ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``)."""
+    from hfnav.planner.travel_fit import TravelScene, fit_travel_model
+    from hfnav.sim.learning import default_supervision, load_demos, supervision_for
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+
+    out = {}
+    for pair in (p for p in load_pairs() if p.train_role == "train"):
+        if scenes is not None and pair.train.stem not in scenes:
+            continue
+        problem = build_problem(load_scenario(pair.train))
+        sup = supervision_for(problem, load_demos(problem), supervision or default_supervision("features"))
+        weights = []
+        for seed in (None, *GATE_SEEDS):
+            direction = sup.direction
+            if seed is not None:
+                direction = direction * (1.0 + noise * np.random.default_rng(seed).standard_normal(direction.shape))
+            scene = TravelScene(
+                problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
+            )
+            m = fit_travel_model([scene], settings=travel).profile
+            weights.append(np.concatenate([m.fwd, m.lat, m.chiral]))
+        scale = float(np.max(np.abs(weights[0]))) or 1.0
+        out[pair.train.stem] = float(max(np.max(np.abs(w - weights[0])) for w in weights[1:]) / scale)
+    return out
+
+
+def random_pair_drives(travel: TravelFitSettings, supervision=None, *, rng: np.random.Generator) -> dict:
+    """``{episodes, reached, collisions}`` over ``GATE_PAIRS`` random pairs per scene of
+    ``OWN_DEMO_SCENES``, each driven with every preference's features profile (learned on its
+    training scene with these settings)."""
+    from hfnav.sim.learning import load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.profile_safety import profile_safety
+    from hfnav.sim.scenario import load_scenario
+
+    scenes = {n: build_problem(load_scenario(PAIRS.parent.parent / f"{n}.toml")) for n in OWN_DEMO_SCENES}
+    profiles = {}
+    for pair in (p for p in load_pairs() if p.train_role == "train"):
+        problem = build_problem(load_scenario(pair.train))
+        # Any scene, and no clearance floor: this gate counts arrivals and collisions only.
+        profiles[pair.name] = (_features_profile(problem, load_demos(problem), travel, supervision), None, 0.0)
+    rows = [r for r in profile_safety(scenes, profiles, pairs=GATE_PAIRS, rng=rng) if r["profile"] != "generic"]
+    return {k: int(sum(r[k] for r in rows)) for k in ("episodes", "reached", "collisions")}
+
+
+def passes_gates(row: dict, *, rng: np.random.Generator, say=lambda s: None, cache: dict | None = None) -> bool:
+    """Whether a features sweep's row passes the gates above (asked once: the answer, its measures
+    and the first gate failed, if any, are kept in the row as ``gates`` and ``gate_failed``, and in
+    ``cache`` under the fit settings, for the same setting in another sweep)."""
+    travel, sup = fit_settings(row["settings"])
+    key = repr((travel, sup or TRAVEL_SUPERVISION))
+    if "gate_failed" not in row and cache is not None and key in cache:
+        row.update(cache[key])
+    if "gate_failed" in row:
+        return row["gate_failed"] is None
+    gates = row["gates"] = {}
+    row["gate_failed"] = None
+    gates["own_demo_m"] = own_demo_distances(travel, sup)
+    if max(gates["own_demo_m"].values()) > NO_REGRESSION_M:
+        row["gate_failed"] = "own demonstration"
+    else:
+        gates["fit_change"] = fit_change_under_noise(travel, sup)
+        if max(gates["fit_change"].values()) > FIT_RTOL:
+            row["gate_failed"] = "rounding"
+        else:
+            gates["random_pairs"] = random_pair_drives(travel, sup, rng=rng)
+            d = gates["random_pairs"]
+            if d["reached"] < d["episodes"] or d["collisions"]:
+                row["gate_failed"] = "random pairs"
+    say(f"  gates {row['settings']}: {gates}" + (f" (failed: {row['gate_failed']})" if row["gate_failed"] else ""))
+    if cache is not None:
+        cache[key] = {"gates": gates, "gate_failed": row["gate_failed"]}
+    return row["gate_failed"] is None
 
 
 def _distance(row: dict) -> float:
@@ -315,14 +473,26 @@ def _distance(row: dict) -> float:
     return float("inf") if d is None else float(d)
 
 
-def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: float = 0.02) -> dict:
+def select_hyperparameters(
+    kind: str,
+    grid=None,
+    say=lambda s: None,
+    *,
+    margin: float = 0.02,
+    gate_seed: int = 0,
+    gate_cache: dict | None = None,
+) -> dict:
     """Score every setting of ``grid`` on the validation cases and pick the one with the lowest
     mean ratio of its Hausdorff distance to the generic field's, among those that reach every goal
     without collision; the shipped setting, if it is in the grid, is kept unless its mean ratio
     exceeds the best's by more than ``margin`` (relative): a sweep's best among many settings on a
     few cases beats the incumbent by small amounts by chance alone. ``kind`` is "features" (the transfer
     model, on the preferences' validation cases; default grid ``FEATURE_GRID``, or ``SPEC_GRID``
-    for its bases, ``TUBE_GRID`` for its supervision tube) or "cells" (the per-cell profile, on its own validation pair)."""
+    for its bases, ``TUBE_GRID`` for its supervision tube) or "cells" (the per-cell profile, on its own validation pair).
+    A features setting must also pass :func:`passes_gates` (asked of the best rows until one
+    passes; ``gate_seed`` seeds its random pairs, ``gate_cache`` keeps its answers across sweeps):
+    no regression on the shipped scenes' own demonstrations, a fit that does not depend on
+    rounding, every random-pair drive arriving. None of them uses a test case."""
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
     if len({frozenset(cfg) for cfg in grid}) != 1:
         raise ValueError("every setting of a grid must name the same hyperparameters")
@@ -360,7 +530,12 @@ def select_hyperparameters(kind: str, grid=None, say=lambda s: None, *, margin: 
         say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}"
             f"{'' if floor else ' (under the clearance floor)'}")  # fmt: skip
     shipped_cfg = {k: _shipped_value(k) for k in rows[0]["settings"]}
-    best, chosen = choose_setting(rows, shipped_cfg, margin=margin)
+
+    def check(row):  # every gated setting is driven on the same random pairs
+        return passes_gates(row, rng=np.random.default_rng(gate_seed), say=say, cache=gate_cache)
+
+    check = check if kind == "features" else None
+    best, chosen = choose_setting(rows, shipped_cfg, margin=margin, check=check)
     return {
         "kind": kind,
         "rows": rows,

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.sim.transfer import admissible
+from hfnav.sim.transfer import FIT_RTOL, NO_REGRESSION_M, admissible
 from hfnav.tools import bench_assist as assist
 from hfnav.tools import bench_floorplans as floorplans
 from hfnav.tools import bench_sections as sections
@@ -199,6 +199,24 @@ def _cell(rows: list[dict], method: str) -> str:
     return ("did not move" if d is None else f"{d:.3f}") + mark  # None: a path that ends at its start
 
 
+def _gated(sel: dict) -> str:
+    """The settings a sweep passed over at a gate (:func:`hfnav.sim.transfer.passes_gates`), and why."""
+    said = []
+    for r in sorted((r for r in sel["rows"] if r.get("gate_failed")), key=lambda r: r["mean_ratio"]):
+        g, why = r["gates"], r["gate_failed"]
+        if why == "own demonstration":
+            name, far = max(g["own_demo_m"].items(), key=lambda kv: kv[1])
+            because = f"{name} {far:.2f} m from its own demonstration, past {NO_REGRESSION_M:g} m"
+        elif why == "rounding":
+            name, moved = max(g["fit_change"].items(), key=lambda kv: kv[1])
+            because = f"1e-12 noise moved the {name} fit's weights by {moved:.1e} of the largest, past {FIT_RTOL:g}"
+        else:
+            d = g["random_pairs"]
+            because = f"{d['reached']} of {d['episodes']} random-pair drives arrived, {d['collisions']} collided"
+        said.append(f"{r['settings']} ({r['mean_ratio']:.3f}: {because})")
+    return f" (passed over at the gates: {'; '.join(said)})" if said else ""
+
+
 def _shipped_score(sel: dict) -> str:
     """How the shipped setting of a selection scored: its mean ratio, or why it was not admissible."""
     row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
@@ -260,6 +278,7 @@ def transfer_markdown(result: dict) -> list[str]:
                   f"field of {best['mean_ratio']:.3f}"
                   + (f"; the shipped {sel['selected']} ({sel['selected_mean_ratio']:.3f}) is within "
                      f"{sel['margin']:.0%} of it and is kept" if kept else "")
+                  + _gated(sel)
                   + f"; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} the selected setting"
                   + ("." if sel["agrees"] else f" ({_shipped_score(sel)}).")]  # fmt: skip
     safety = result.get("profile_safety") or []

@@ -324,8 +324,9 @@ def bench_profile_safety(quick: bool, rng: np.random.Generator, say) -> list[dic
     from hfnav.sim.planning import build_problem
     from hfnav.sim.profile_safety import footprint_clearance_m, profile_safety
     from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.transfer import OWN_DEMO_SCENES
 
-    names = ("office",) if quick else ("apartment", "office", "lounge", "gallery", "sandbox")
+    names = ("office",) if quick else OWN_DEMO_SCENES
     scenes, profiles = {}, {}
     for name in names:
         problem = build_problem(load_scenario(SCENARIOS / f"{name}.toml"))
@@ -378,9 +379,10 @@ def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list
         return []
     from hfnav.sim.transfer import SPEC_GRID, TUBE_GRID, select_hyperparameters
 
+    gates = {"gate_seed": int(rng.integers(2**63)), "gate_cache": {}}
     return [
-        select_hyperparameters("features", say=say),
-        select_hyperparameters("features", SPEC_GRID, say=say),
-        select_hyperparameters("features", TUBE_GRID, say=say),
+        select_hyperparameters("features", say=say, **gates),
+        select_hyperparameters("features", SPEC_GRID, say=say, **gates),
+        select_hyperparameters("features", TUBE_GRID, say=say, **gates),
         select_hyperparameters("cells", say=say),
     ]

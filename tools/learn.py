@@ -8,8 +8,15 @@ from dataclasses import replace
 from pathlib import Path
 
 from hfnav.planner.profile import KINDS, save_profile
-from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
-from hfnav.sim.learning import Demonstration, Learned, check_reaches_goal, learn_profile, load_demos
+from hfnav.planner.travel_fit import TravelFitSettings
+from hfnav.sim.learning import (
+    Demonstration,
+    Learned,
+    check_reaches_goal,
+    default_supervision,
+    learn_profile,
+    load_demos,
+)
 from hfnav.sim.planning import PlanningProblem, build_problem
 from hfnav.sim.scenario import load_scenario
 from hfnav.tools.common import InputError, Progress, memory_limit_cells, positive_float, positive_int, seed
@@ -88,7 +95,7 @@ def _overrides(args, problem: PlanningProblem) -> dict:
     if args.method and args.model != "cells-axis":
         raise InputError(f"--method {args.method} applies to --model cells-axis only")
     method = args.method or spec.method
-    base = spec.supervision if args.model == "cells-axis" else TRAVEL_SUPERVISION
+    base = spec.supervision if args.model == "cells-axis" else default_supervision(args.model)
     sup = replace(base, mode=args.supervision) if args.supervision else None
     budgets = {
         k: v

@@ -199,9 +199,14 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
     )
     scene = TravelScene(occ, goal, 0.1, sup)
     spec = TravelSpec(centres_m=(0.0, 0.4, 1.0), width_m=0.4, turn_horizon_m=0.5)
-    settings = TravelFitSettings(spec=spec)
+    settings = TravelFitSettings(spec=spec, cells_spec=spec)
     model = model_objective([scene], spec=settings.spec, settings=settings)
     cells = cells_objective([scene], settings=settings)
+    # The per-cell profile's model has bases of its own: the features' do not change it.
+    assert (
+        cells_objective([scene], settings=TravelFitSettings(spec=spec)).n_params
+        == cells_objective([scene], settings=TravelFitSettings()).n_params
+    )
     default = cells_objective([scene], settings=TravelFitSettings())
     assert model.n_params == 2 * spec.n_even + spec.n_odd
     assert cells.n_params - default.n_params == (2 * spec.n_even + spec.n_odd) - (
@@ -213,6 +218,8 @@ def test_a_fit_uses_the_feature_bases_of_its_settings(rng):
     assert fitted.profile.spec == spec and fitted.profile.fwd.shape == (spec.n_even,)
     with pytest.raises(ValueError, match="spec must be a TravelSpec"):
         TravelFitSettings(spec={"centres_m": (0.0,)})
+    with pytest.raises(ValueError, match="cells_spec must be a TravelSpec"):
+        TravelFitSettings(cells_spec=None)
 
 
 def test_a_busy_machine_does_not_change_a_per_cell_fit(rng, monkeypatch):

@@ -9,10 +9,12 @@ from hfnav.sim.transfer import (
     SPEC_GRID,
     SPEC_VARIANTS,
     TUBE_GRID,
+    admissible,
     choose_setting,
     evaluate_pair,
     fit_settings,
     load_pairs,
+    spec_variant,
 )
 
 PAIRS = {p.name: p for p in load_pairs()}
@@ -121,11 +123,44 @@ def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
     assert choose_setting(nan, shipped, margin=0.0)[0]["settings"] == shipped
 
 
+def test_a_costly_check_is_asked_in_order_of_score_until_one_passes():
+    """The no-regression check (each shipped scene's own drive within 0.25 m) is asked lazily:
+    of the best rows until one passes, and of the shipped row before it is kept."""
+    asked = []
+
+    def check(row):
+        asked.append(row["settings"]["a"])
+        row["gate_failed"] = "own demonstration" if row["settings"]["a"] == 3 else None
+        return row["gate_failed"] is None
+
+    rows = [_row({"a": 1}, 0.60), _row({"a": 2}, 0.55), _row({"a": 3}, 0.40), _row({"a": 4}, 0.30, ok=False)]
+    best, chosen = choose_setting(rows, {"a": 1}, margin=0.02, check=check)
+    assert best["settings"] == {"a": 2} and chosen["settings"] == {"a": 2}  # 0.60 > 1.02 * 0.55
+    assert asked == [3, 2]  # 4 is not admissible; 1 is not within the margin, so never asked
+    assert not admissible(rows[2]) and admissible(rows[1])  # the failed check is recorded in the row
+    # Within the margin, the shipped row is kept only if it passes too.
+    asked.clear()
+    rows = [_row({"a": 1}, 0.56), _row({"a": 2}, 0.55)]
+    assert choose_setting(rows, {"a": 1}, margin=0.02, check=check)[1]["settings"] == {"a": 1}
+    assert asked == [2, 1]
+    rows = [_row({"a": 3}, 0.56), _row({"a": 2}, 0.55)]
+    assert choose_setting(rows, {"a": 3}, margin=0.02, check=check)[1]["settings"] == {"a": 2}
+    with pytest.raises(ValueError, match="no setting"):
+        choose_setting([_row({"a": 3}, 0.4)], {"a": 3}, margin=0.02, check=check)
+
+
 def test_the_shipped_bases_are_named_among_the_variants():
+    from hfnav.planner.travel import TravelSpec
+    from hfnav.planner.travel_fit import TravelFitSettings
     from hfnav.sim.transfer import _shipped_value
 
     assert _shipped_value("spec") == next(iter(SPEC_VARIANTS))
+    from hfnav.planner.travel_fit import CELLS_SUPERVISION
+
     assert (_shipped_value("radius_cell"), _shipped_value("pull")) == (4.0, 0.5)
+    # The per-cell profile keeps the tube and bases it was validated with, whatever the features' sweeps chose.
+    assert (CELLS_SUPERVISION.radius_cell, CELLS_SUPERVISION.pull) == (4.0, 0.5)
+    assert TravelFitSettings().cells_spec == TravelSpec()
     assert _shipped_value("cell_l2") == 10.0 and _shipped_value("smooth") == 0.1
     # Every sweep's grid holds its shipped setting, so the selection can keep it or say it lost.
     for grid in (CELLS_GRID, FEATURE_GRID, SPEC_GRID, TUBE_GRID):
@@ -133,13 +168,15 @@ def test_the_shipped_bases_are_named_among_the_variants():
 
 
 def test_grid_settings_become_fit_settings_with_the_rest_shipped():
-    from hfnav.planner.travel import TravelSpec
+    from dataclasses import replace
+
     from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
 
     shipped = TravelFitSettings()
     for name, overrides in SPEC_VARIANTS.items():
         travel, sup = fit_settings({"spec": name})
-        assert travel.spec == TravelSpec(**overrides) and sup == TRAVEL_SUPERVISION
+        assert travel.spec == replace(shipped.spec, **overrides) and sup is None  # None: the shipped tube
+        assert travel.cells_spec == shipped.cells_spec  # the per-cell profile's bases are not the sweep's
         assert (travel.l2, travel.chiral_l2, travel.smooth) == (shipped.l2, shipped.chiral_l2, shipped.smooth)
     assert fit_settings({"spec": next(iter(SPEC_VARIANTS))})[0] == shipped  # the first variant is the default
     travel, sup = fit_settings({"l2": 1e-3, "radius_cell": 2.0})
@@ -147,32 +184,90 @@ def test_grid_settings_become_fit_settings_with_the_rest_shipped():
     assert sup.pull == TRAVEL_SUPERVISION.pull
     travel, sup = fit_settings({"radius_cell": 6.0, "pull": 0.25})
     assert travel == shipped and (sup.radius_cell, sup.pull, sup.mode) == (6.0, 0.25, TRAVEL_SUPERVISION.mode)
-    assert len({TravelSpec(**kw) for kw in SPEC_VARIANTS.values()}) == len(SPEC_VARIANTS)
+    assert len({spec_variant(n) for n in SPEC_VARIANTS}) == len(SPEC_VARIANTS)
 
 
 @pytest.mark.slow
-def test_the_features_fit_does_not_depend_on_rounding(rng):
+def test_the_features_fit_does_not_depend_on_rounding():
     """The shipped stopping rule runs the keep-right fit to convergence: 1e-12 relative noise on its
     targets (rounding, as another CPU's vector kernels give) ends at the same weights to 1e-4
     relative. The earlier rule (1e-4 over 25 evaluations) stopped that fit at 173 or about 290
-    evaluations on 1e-12 noise in its features, and its drive 0.3 m apart."""
-    from dataclasses import replace
+    evaluations on 1e-12 noise in its features, and its drive 0.3 m apart. (The selection's gate
+    asks the same of all three preferences' fits, to 1e-3.)"""
+    from hfnav.planner.travel_fit import TravelFitSettings
+    from hfnav.sim.transfer import fit_change_under_noise
 
+    change = fit_change_under_noise(TravelFitSettings(), scenes=(PAIRS["keep_right"].train.stem,))
+    assert list(change) == [PAIRS["keep_right"].train.stem] and change["office"] <= 1e-4
+
+
+def test_the_gates_stop_at_the_first_that_fails_and_say_which(monkeypatch):
+    """passes_gates asks its measures in order (own demonstrations, rounding, random pairs), stops
+    at the first that fails, and records the measures and the failure in the row, once."""
     import numpy as np
 
-    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings, TravelScene, fit_travel_model
-    from hfnav.sim.learning import load_demos, supervision_for
-    from hfnav.sim.planning import build_problem
+    from hfnav.sim import transfer
 
-    problem = build_problem(load_scenario(PAIRS["keep_right"].train))
-    sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
-    weights = []
-    for noise in (0.0, 1e-12):
-        direction = sup.direction * (1.0 + noise * rng.standard_normal(sup.direction.shape))
-        scene = TravelScene(
-            problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
-        )
-        fit = fit_travel_model([scene], settings=TravelFitSettings())
-        assert fit.stop_reason == "stalled"
-        weights.append(np.concatenate([fit.profile.fwd, fit.profile.lat, fit.profile.chiral]))
-    assert np.max(np.abs(weights[1] - weights[0])) <= 1e-4 * np.max(np.abs(weights[0]))
+    calls = []
+    measures = {
+        "own": {"apartment": 0.2, "office": 0.1},
+        "noise": {"office": 1e-6, "gallery": 1e-5},
+        "pairs": {"episodes": 300, "reached": 300, "collisions": 0},
+    }
+
+    def measure(name):
+        def run(*args, **kw):
+            calls.append(name)
+            return dict(measures[name])
+
+        return run
+
+    monkeypatch.setattr(transfer, "own_demo_distances", measure("own"))
+    monkeypatch.setattr(transfer, "fit_change_under_noise", measure("noise"))
+    monkeypatch.setattr(transfer, "random_pair_drives", measure("pairs"))
+    rng = np.random.default_rng(0)
+    row = {"settings": {"radius_cell": 4.0, "pull": 0.5}, "mean_ratio": 0.5, "all_reached": True}
+    assert transfer.passes_gates(row, rng=rng) and row["gate_failed"] is None and calls == ["own", "noise", "pairs"]
+    assert transfer.passes_gates(row, rng=rng) and len(calls) == 3  # asked once
+    for name, bad, reason, asked in (
+        ("own", {"apartment": 0.26}, "own demonstration", ["own"]),
+        ("noise", {"gallery": 2e-3}, "rounding", ["own", "noise"]),
+        ("pairs", {"episodes": 300, "reached": 299, "collisions": 0}, "random pairs", ["own", "noise", "pairs"]),
+        ("pairs", {"episodes": 300, "reached": 300, "collisions": 1}, "random pairs", ["own", "noise", "pairs"]),
+    ):
+        good, calls[:] = dict(measures[name]), []
+        measures[name] = bad
+        row = {"settings": {"radius_cell": 4.0, "pull": 0.5}, "mean_ratio": 0.5, "all_reached": True}
+        assert not transfer.passes_gates(row, rng=rng)
+        assert row["gate_failed"] == reason and calls == asked and not transfer.admissible(row)
+        measures[name] = good
+
+
+@pytest.mark.slow
+def test_the_shipped_features_setting_passes_the_no_regression_gate():
+    """Every shipped scene's own features profile drives within 0.25 m of its demonstration."""
+    from hfnav.planner.travel_fit import TravelFitSettings
+    from hfnav.sim.transfer import NO_REGRESSION_M, OWN_DEMO_SCENES, own_demo_distances
+
+    distances = own_demo_distances(TravelFitSettings())
+    assert set(distances) == set(OWN_DEMO_SCENES)
+    assert max(distances.values()) <= NO_REGRESSION_M, distances
+
+
+def test_the_gates_answer_once_per_setting_across_sweeps(monkeypatch):
+    import numpy as np
+
+    from hfnav.sim import transfer
+
+    calls = []
+    monkeypatch.setattr(transfer, "own_demo_distances", lambda *a, **k: calls.append(1) or {"office": 0.3})
+    cache, rng = {}, np.random.default_rng(0)
+    first = {"settings": {"l2": 1e-4}, "mean_ratio": 0.5, "all_reached": True}
+    same = {
+        "settings": {"radius_cell": transfer.TRAVEL_SUPERVISION.radius_cell},
+        "mean_ratio": 0.6,
+        "all_reached": True,
+    }
+    assert not transfer.passes_gates(first, rng=rng, cache=cache)
+    assert not transfer.passes_gates(same, rng=rng, cache=cache)  # the shipped setting, named another way
+    assert calls == [1] and same["gate_failed"] == "own demonstration" and same["gates"] == first["gates"]

@@ -135,6 +135,23 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     assert "**The supervision tube of the features model" in "\n".join(
         bench.transfer_markdown({"transfer_selection": [tube]})
     )
+    # A setting passed over at a gate is named, with what it failed.
+    own = dict(row({"radius_cell": 3.0, "pull": 1.0}, 0.4), gate_failed="own demonstration",
+               gates={"own_demo_m": {"a": 0.1, "b": 3.37}})  # fmt: skip
+    noisy = dict(row({"radius_cell": 2.0, "pull": 1.0}, 0.5), gate_failed="rounding",
+                 gates={"own_demo_m": {"a": 0.1}, "fit_change": {"gallery": 0.27, "office": 1e-6}})  # fmt: skip
+    unsafe = dict(row({"radius_cell": 6.0, "pull": 1.0}, 0.45), gate_failed="random pairs",
+                  gates={"random_pairs": {"episodes": 300, "reached": 299, "collisions": 0}})  # fmt: skip
+    tube = dict(tube, rows=[*tube["rows"], own, noisy, unsafe], best=tube["selected"])
+    text = "\n".join(bench.transfer_markdown({"transfer_selection": [tube]}))
+    assert "the best, {'radius_cell': 4.0, 'pull': 0.5}, has a mean ratio to the generic field of 0.600 (" in text
+    assert (
+        "(passed over at the gates: {'radius_cell': 3.0, 'pull': 1.0} (0.400: b 3.37 m from its own demonstration,"
+        " past 0.25 m); {'radius_cell': 6.0, 'pull': 1.0} (0.450: 299 of 300 random-pair drives arrived, 0 collided);"
+        " {'radius_cell': 2.0, 'pull': 1.0} (0.500: 1e-12 noise moved the gallery fit's weights by 2.7e-01 of the"
+        " largest, past 0.001))" in text
+    )
+    assert all(not bench.admissible(r) for r in (own, noisy, unsafe))
 
 
 GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
