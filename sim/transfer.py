@@ -38,6 +38,7 @@ from hfnav.planner.policy import validity
 from hfnav.planner.profile import GridFingerprint
 from hfnav.planner.travel import TravelSpec, travel_frame
 from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings
+from hfnav.sim.learning import default_supervision
 from hfnav.sim.profile_safety import clearance_floor_m, footprint_clearance_m
 
 __all__ = [
@@ -333,7 +334,10 @@ def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None
     ranked = sorted((r for r in rows if admissible(r)), key=lambda r: r["mean_ratio"])
     best = next((r for r in ranked if check(r)), None)
     if best is None:
-        raise ValueError("no setting reached every validation goal without collision, keeping the clearance floor")
+        raise ValueError(
+            "no setting reached every validation goal without collision, keeping the clearance floor"
+            + (", and passed the gates" if any("gate_failed" in r for r in rows) else "")
+        )
     incumbent = next((r for r in ranked if r["settings"] == shipped), None)
     keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
     return best, incumbent if keep and check(incumbent) else best
@@ -393,7 +397,7 @@ def fit_change_under_noise(
     of a features fit's weight, over its largest weight, when its target directions carry
     ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``)."""
     from hfnav.planner.travel_fit import TravelScene, fit_travel_model
-    from hfnav.sim.learning import default_supervision, load_demos, supervision_for
+    from hfnav.sim.learning import load_demos, supervision_for
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
@@ -442,7 +446,7 @@ def passes_gates(row: dict, *, rng: np.random.Generator, say=lambda s: None, cac
     and the first gate failed, if any, are kept in the row as ``gates`` and ``gate_failed``, and in
     ``cache`` under the fit settings, for the same setting in another sweep)."""
     travel, sup = fit_settings(row["settings"])
-    key = repr((travel, sup or TRAVEL_SUPERVISION))
+    key = repr((travel, sup or default_supervision("features"), rng.bit_generator.state))
     if "gate_failed" not in row and cache is not None and key in cache:
         row.update(cache[key])
     if "gate_failed" in row:

@@ -206,7 +206,7 @@ def _gated(sel: dict) -> str:
         g, why = r["gates"], r["gate_failed"]
         if why == "own demonstration":
             name, far = max(g["own_demo_m"].items(), key=lambda kv: kv[1])
-            because = f"{name} {far:.2f} m from its own demonstration, past {NO_REGRESSION_M:g} m"
+            because = f"{name} {far:.3f} m from its own demonstration, past {NO_REGRESSION_M:g} m"
         elif why == "rounding":
             name, moved = max(g["fit_change"].items(), key=lambda kv: kv[1])
             because = f"1e-12 noise moved the {name} fit's weights by {moved:.1e} of the largest, past {FIT_RTOL:g}"
@@ -222,6 +222,8 @@ def _shipped_score(sel: dict) -> str:
     row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
     if row is None:
         return "the shipped setting is not in the grid"
+    if row.get("gate_failed"):
+        return f"the shipped setting failed a gate: {row['gate_failed']}"
     if not admissible(row):
         return "the shipped setting failed a validation case"
     return f"the shipped setting {row['mean_ratio']:.3f}"
@@ -276,9 +278,9 @@ def transfer_markdown(result: dict) -> list[str]:
         lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
                   f"{len(sel['rows'])} settings tried; the best, {best['settings']}, has a mean ratio to the generic "
                   f"field of {best['mean_ratio']:.3f}"
+                  + _gated(sel)
                   + (f"; the shipped {sel['selected']} ({sel['selected_mean_ratio']:.3f}) is within "
                      f"{sel['margin']:.0%} of it and is kept" if kept else "")
-                  + _gated(sel)
                   + f"; the shipped defaults {'are' if sel['agrees'] else 'are NOT'} the selected setting"
                   + ("." if sel["agrees"] else f" ({_shipped_score(sel)}).")]  # fmt: skip
     safety = result.get("profile_safety") or []

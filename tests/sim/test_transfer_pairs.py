@@ -145,7 +145,12 @@ def test_a_costly_check_is_asked_in_order_of_score_until_one_passes():
     assert asked == [2, 1]
     rows = [_row({"a": 3}, 0.56), _row({"a": 2}, 0.55)]
     assert choose_setting(rows, {"a": 3}, margin=0.02, check=check)[1]["settings"] == {"a": 2}
-    with pytest.raises(ValueError, match="no setting"):
+    # The top row fails, and the shipped row is then within the margin of the next: it is kept.
+    asked.clear()
+    rows = [_row({"a": 3}, 0.40), _row({"a": 2}, 0.55), _row({"a": 1}, 0.56)]
+    best, chosen = choose_setting(rows, {"a": 1}, margin=0.02, check=check)
+    assert best["settings"] == {"a": 2} and chosen["settings"] == {"a": 1} and asked == [3, 2, 1]
+    with pytest.raises(ValueError, match="no setting .* and passed the gates"):
         choose_setting([_row({"a": 3}, 0.4)], {"a": 3}, margin=0.02, check=check)
 
 
@@ -194,11 +199,17 @@ def test_the_features_fit_does_not_depend_on_rounding():
     relative. The earlier rule (1e-4 over 25 evaluations) stopped that fit at 173 or about 290
     evaluations on 1e-12 noise in its features, and its drive 0.3 m apart. (The selection's gate
     asks the same of all three preferences' fits, to 1e-3.)"""
-    from hfnav.planner.travel_fit import TravelFitSettings
+    from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings, TravelScene, fit_travel_model
+    from hfnav.sim.learning import load_demos, supervision_for
+    from hfnav.sim.planning import build_problem
     from hfnav.sim.transfer import fit_change_under_noise
 
     change = fit_change_under_noise(TravelFitSettings(), scenes=(PAIRS["keep_right"].train.stem,))
     assert list(change) == [PAIRS["keep_right"].train.stem] and change["office"] <= 1e-4
+    problem = build_problem(load_scenario(PAIRS["keep_right"].train))
+    sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
+    scene = TravelScene(problem.cspace.occupied, problem.goal, problem.resolution_m, sup)
+    assert fit_travel_model([scene], settings=TravelFitSettings()).stop_reason == "stalled"  # converged, not cut off
 
 
 def test_the_gates_stop_at_the_first_that_fails_and_say_which(monkeypatch):

@@ -146,12 +146,18 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     text = "\n".join(bench.transfer_markdown({"transfer_selection": [tube]}))
     assert "the best, {'radius_cell': 4.0, 'pull': 0.5}, has a mean ratio to the generic field of 0.600 (" in text
     assert (
-        "(passed over at the gates: {'radius_cell': 3.0, 'pull': 1.0} (0.400: b 3.37 m from its own demonstration,"
+        "(passed over at the gates: {'radius_cell': 3.0, 'pull': 1.0} (0.400: b 3.370 m from its own demonstration,"
         " past 0.25 m); {'radius_cell': 6.0, 'pull': 1.0} (0.450: 299 of 300 random-pair drives arrived, 0 collided);"
         " {'radius_cell': 2.0, 'pull': 1.0} (0.500: 1e-12 noise moved the gallery fit's weights by 2.7e-01 of the"
         " largest, past 0.001))" in text
     )
     assert all(not bench.admissible(r) for r in (own, noisy, unsafe))
+    # A shipped setting that fails a gate says which.
+    failing = dict(rejected["rows"][0], gate_failed="rounding", gates={"fit_change": {"gallery": 0.2}})
+    gated = dict(rejected, rows=[failing, rejected["rows"][1]])
+    assert "(the shipped setting failed a gate: rounding)." in "\n".join(
+        bench.transfer_markdown({"transfer_selection": [gated]})
+    )
 
 
 GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
