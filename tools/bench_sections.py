@@ -374,7 +374,8 @@ def transfer_figure(path, pair: str = "keep_right", variants=("reverse", "rot30"
 def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list[dict]:
     """How the shipped transfer hyperparameters were chosen, re-run: every setting of the grids in
     ``sim/transfer.py`` on the validation cases only: the features model's weights, its bases and
-    its supervision tube, and the per-cell profile's (full bench only: about an hour)."""
+    its supervision tube, with the gates of the settings they would choose, and the per-cell
+    profile's (full bench only: about an hour and a half)."""
     if quick:
         return []
     from hfnav.sim.transfer import SPEC_GRID, TUBE_GRID, select_hyperparameters
