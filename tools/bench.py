@@ -217,6 +217,10 @@ def _gated(sel: dict) -> str:
     return f" (passed over at the gates: {'; '.join(said)})" if said else ""
 
 
+def _passing(sel: dict) -> str:
+    return " to pass the gates" if any(r.get("gate_failed") for r in sel["rows"]) else ""
+
+
 def _shipped_score(sel: dict) -> str:
     """How the shipped setting of a selection scored: its mean ratio, or why it was not admissible."""
     row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
@@ -276,7 +280,7 @@ def transfer_markdown(result: dict) -> list[str]:
         what = next((name for key, name in named if key in sel["selected"]), "hyperparameters")
         kept = sel.get("best", sel["selected"]) != sel["selected"]
         lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
-                  f"{len(sel['rows'])} settings tried; the best, {best['settings']}, has a mean ratio to the generic "
+                  f"{len(sel['rows'])} settings tried; the best{_passing(sel)}, {best['settings']}, has a mean ratio to the generic "
                   f"field of {best['mean_ratio']:.3f}"
                   + _gated(sel)
                   + (f"; the shipped {sel['selected']} ({sel['selected_mean_ratio']:.3f}) is within "

@@ -375,7 +375,7 @@ def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list
     """How the shipped transfer hyperparameters were chosen, re-run: every setting of the grids in
     ``sim/transfer.py`` on the validation cases only: the features model's weights, its bases and
     its supervision tube, with the gates of the settings they would choose, and the per-cell
-    profile's (full bench only: about an hour and a half)."""
+    profile's (full bench only: over an hour, not yet timed whole with the gates)."""
     if quick:
         return []
     from hfnav.sim.transfer import SPEC_GRID, TUBE_GRID, select_hyperparameters

@@ -144,7 +144,10 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
                   gates={"random_pairs": {"episodes": 300, "reached": 299, "collisions": 0}})  # fmt: skip
     tube = dict(tube, rows=[*tube["rows"], own, noisy, unsafe], best=tube["selected"])
     text = "\n".join(bench.transfer_markdown({"transfer_selection": [tube]}))
-    assert "the best, {'radius_cell': 4.0, 'pull': 0.5}, has a mean ratio to the generic field of 0.600 (" in text
+    assert (
+        "the best to pass the gates, {'radius_cell': 4.0, 'pull': 0.5}, has a mean ratio to the generic field of 0.600 ("
+        in text
+    )
     assert (
         "(passed over at the gates: {'radius_cell': 3.0, 'pull': 1.0} (0.400: b 3.370 m from its own demonstration,"
         " past 0.25 m); {'radius_cell': 6.0, 'pull': 1.0} (0.450: 299 of 300 random-pair drives arrived, 0 collided);"
