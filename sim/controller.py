@@ -216,6 +216,7 @@ def checked_command(
     accel_limits: tuple[float, float],
     comfort_margin_m: float | None = None,
     reverse: bool = True,
+    creep: bool = False,
 ) -> tuple[float, float]:
     """The footprint check: of a small set of commands around ``(v, omega)``, the cheapest whose
     footprint, rolled out over ``check_horizon_s`` from the ``current`` command under the
@@ -228,7 +229,10 @@ def checked_command(
     comfort margin (a reverse not asked for excluded) wins over any slow one keeping only the hard
     margin, so every candidate is rolled out before that fallback; without it the cheapest
     command of either kind wins, and a slow turn can be taken at speed where driving on could have
-    kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner. A
+    kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner.
+    ``creep`` allows, where nothing else keeps the hard margin, creeping forward slowly on a tight
+    arc, as a driver turns a long chair where it cannot turn on the spot; it is for a chair
+    driving itself, since it moves the chair where a turn in place was asked. A
     candidate too small to move the footprint (``|v| + r |omega|`` under 1 cm/s, ``r`` the
     footprint's reach from the axle) stands still: it is returned only as an exact stop, so a
     refusal reads as ``(0, 0)``. A request that small is returned as it is, or as a stop where
@@ -290,12 +294,26 @@ def checked_command(
         return float(cands[k, 0]), float(cands[k, 1])
     if (worst >= hard).any():
         i = int(np.argmax(worst >= hard))
-        return (float(cands[order[i], 0]), float(cands[order[i], 1])) if moving[i] else (0.0, 0.0)
+        if moving[i]:
+            return float(cands[order[i], 0]), float(cands[order[i], 1])
+    if creep and v >= 0.0:
+        # Wedged: neither driving on, turning on the spot nor backing off keeps the hard margin.
+        # Creeping forward on a tight arc the way asked moves the long chair to where it can turn.
+        turn = 1.0 if omega >= 0.0 else -1.0
+        ahead = np.array([(_CREEP_MPS, turn * w) for w in (0.6, 0.3, 0.0, -0.3, -0.6)])
+        kept = rollout_clearance(
+            s, xy_m, yaw_rad, ahead, clearance_fn, offsets_m, current=current, accel_limits=accel_limits
+        )
+        if (kept >= hard).any():
+            k = int(np.argmax(kept >= hard))
+            return float(ahead[k, 0]), float(ahead[k, 1])
     return 0.0, 0.0
 
 
 # A command with |v| + reach |omega| under this (m/s), a bound on its footprint's speed, stands still.
 _STILL_MPS = 0.01
+# How fast a wedged chair creeps forward to where it can turn (m/s): as slowly as it backs off.
+_CREEP_MPS = 0.15
 
 
 def rollout_clearance(
@@ -355,6 +373,10 @@ class PathTracker:
     settings : ControllerSettings
     max_speed_mps : float
     goal_radius_m : float
+    creep : bool
+        Where the footprint check refuses every command around the one asked, creep forward
+        while turning (:func:`checked_command`): for a chair driving itself, not for a user's
+        command.
     """
 
     def __init__(
@@ -365,8 +387,10 @@ class PathTracker:
         max_speed_mps: float,
         goal_radius_m: float,
         accel_limits: tuple[float, float] = (np.inf, np.inf),
+        creep: bool = False,
     ):
         self.settings = settings
+        self.creep = creep
         self.max_speed_mps = max_speed_mps
         self.accel_limits = accel_limits
         self.current = (0.0, 0.0)
@@ -452,7 +476,7 @@ class PathTracker:
     def _safe(self, xy_m, yaw_rad, v, omega, now, clearance_fn, offsets):
         return checked_command(
             self.settings, xy_m, yaw_rad, v, omega, now_m=now, clearance_fn=clearance_fn, offsets_m=offsets,
-            current=self.current, accel_limits=self.accel_limits,
+            current=self.current, accel_limits=self.accel_limits, creep=self.creep,
         )  # fmt: skip
 
     def _track(self, xy_m: np.ndarray, yaw_rad: float, clearance_m: float) -> tuple[float, float]:

@@ -157,7 +157,7 @@ def run_episode(
         plans.append((0, path))
         tracker = PathTracker(
             path, ctl, max_speed_mps=params.max_speed_mps, goal_radius_m=sc.task.goal_radius_m,
-            accel_limits=(params.max_accel_mps2, params.max_yaw_accel_radps2),
+            accel_limits=(params.max_accel_mps2, params.max_yaw_accel_radps2), creep=True,
         )  # fmt: skip
         n_ticks = int(math.ceil(sc.task.timeout_s / loop.dt_s))
         reason, collisions = "timeout", 0

@@ -67,24 +67,30 @@ def random_pairs(problem, n: int, rng: np.random.Generator, *, min_separation_m:
 
 
 def profile_safety(
-    scenes: dict, profiles: dict, *, pairs: int, rng: np.random.Generator, say=lambda s: None
+    scenes: dict, profiles: dict, *, pairs: int, rng: np.random.Generator, say=lambda s: None, generic: bool = True
 ) -> list[dict]:
     """Rows ``{scene, profile, episodes, reached, collisions, min_clearance_m, clearance_violations}``.
 
     ``scenes`` maps a name to a planning problem; ``profiles`` maps a label to ``(profile, scene
     name or None, demo_min_clearance_m)``: a per-cell profile applies only on its own scene.
+    With ``generic`` False the generic field is not driven: no row of its own, and no clearance
+    violations (they compare with its drive).
     """
     from hfnav.sim.episode import run_episode
 
     rows = []
     for name, problem in scenes.items():
         applicable = {k: v for k, v in profiles.items() if v[1] in (None, name)}
-        stats = {k: {"reached": 0, "collisions": 0, "min": np.inf, "violations": 0} for k in ("generic", *applicable)}
+        labels = ("generic", *applicable) if generic else tuple(applicable)
+        stats = {k: {"reached": 0, "collisions": 0, "min": np.inf, "violations": 0} for k in labels}
         for target, xy, yaw in random_pairs(problem, pairs, rng):
-            generic = solve_field(target.cspace.occupied, target.goal)
             frame = travel_frame(target.cspace.occupied, target.goal)
-            base = run_episode(target, generic, label="generic", start_xy_m=xy, start_yaw_rad=yaw)
-            results = {"generic": base}
+            base, results = None, {}
+            if generic:
+                field = solve_field(target.cspace.occupied, target.goal)
+                base = results["generic"] = run_episode(
+                    target, field, label="generic", start_xy_m=xy, start_yaw_rad=yaw
+                )
             for label, (profile, _, _) in applicable.items():
                 params = target.profile_params(profile, direction=frame)
                 field = solve_field(target.cspace.occupied, target.goal, params)
@@ -95,7 +101,7 @@ def profile_safety(
                 s["collisions"] += ep.collisions
                 s["min"] = min(s["min"], ep.min_clearance_m)
                 floor = clearance_floor_m(applicable[label][2]) if label in applicable else 0.0
-                if label != "generic" and ep.min_clearance_m < floor and base.min_clearance_m > ep.min_clearance_m:
+                if base is not None and label != "generic" and floor > ep.min_clearance_m < base.min_clearance_m:
                     s["violations"] += 1
         for label, s in stats.items():
             row = {

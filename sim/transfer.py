@@ -324,7 +324,8 @@ def admissible(row: dict) -> bool:
 def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None) -> tuple[dict, dict]:
     """The best row (lowest ``mean_ratio`` among the :func:`admissible`) and the chosen one: the
     ``shipped`` setting's row if it is admissible and its mean ratio is at most ``1 + margin``
-    times the best's, else the best. ``ValueError`` if no row is admissible.
+    times the best's, else the best. ``(None, None)`` if no row is admissible (and passes
+    ``check``): the rule then chooses nothing, and the shipped setting stays as it is.
 
     ``check(row)``, if given, is a costly further condition (it may record its result in the row,
     as :func:`passes_gates` does): it is asked of the rows in order of their score until one
@@ -334,10 +335,7 @@ def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None
     ranked = sorted((r for r in rows if admissible(r)), key=lambda r: r["mean_ratio"])
     best = next((r for r in ranked if check(r)), None)
     if best is None:
-        raise ValueError(
-            "no setting reached every validation goal without collision, keeping the clearance floor"
-            + (", and passed the gates" if any("gate_failed" in r for r in rows) else "")
-        )
+        return None, None
     incumbent = next((r for r in ranked if r["settings"] == shipped), None)
     keep = incumbent is not None and incumbent["mean_ratio"] <= (1.0 + margin) * best["mean_ratio"]
     return best, incumbent if keep and check(incumbent) else best
@@ -365,11 +363,10 @@ def _features_profile(problem, demos, travel, supervision):
     return learn_profile([(problem, demos)], "features", travel=travel, supervision=supervision).profile
 
 
-def own_demo_distances(travel: TravelFitSettings, supervision=None) -> dict[str, float]:
-    """Per scene of ``OWN_DEMO_SCENES``: the Hausdorff distance (m) to its demonstration of the
-    drive, from the demonstration's start, on the features profile learned from it with these
-    settings; infinite for a drive that did not reach its goal or touched something."""
-    from hfnav.sim.episode import run_episode
+def gate_profiles(travel: TravelFitSettings, supervision=None) -> dict:
+    """``{scene: features profile}`` learned with these settings on each scene of
+    ``OWN_DEMO_SCENES`` from its own demonstration: the fits every gate shares (the preferences'
+    training scenes are among them)."""
     from hfnav.sim.learning import load_demos
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
@@ -377,8 +374,28 @@ def own_demo_distances(travel: TravelFitSettings, supervision=None) -> dict[str,
     out = {}
     for name in OWN_DEMO_SCENES:
         problem = build_problem(load_scenario(PAIRS.parent.parent / f"{name}.toml"))
+        out[name] = _features_profile(problem, load_demos(problem), travel, supervision)
+    return out
+
+
+def own_demo_distances(
+    travel: TravelFitSettings, supervision=None, *, profiles: dict | None = None
+) -> dict[str, float]:
+    """Per scene of ``OWN_DEMO_SCENES``: the Hausdorff distance (m) to its demonstration of the
+    drive, from the demonstration's start, on the features profile learned from it with these
+    settings (``profiles``, from :func:`gate_profiles`, if already learned); infinite for a drive
+    that did not reach its goal or touched something."""
+    from hfnav.sim.episode import run_episode
+    from hfnav.sim.learning import load_demos
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+
+    profiles = profiles or gate_profiles(travel, supervision)
+    out = {}
+    for name in OWN_DEMO_SCENES:
+        problem = build_problem(load_scenario(PAIRS.parent.parent / f"{name}.toml"))
         demos = load_demos(problem)
-        profile = _features_profile(problem, demos, travel, supervision)
+        profile = profiles[name]
         field = solve_field(problem.cspace.occupied, problem.goal, problem.profile_params(profile))
         rec = demos[0].recording
         ep = run_episode(
@@ -391,11 +408,17 @@ def own_demo_distances(travel: TravelFitSettings, supervision=None) -> dict[str,
 
 
 def fit_change_under_noise(
-    travel: TravelFitSettings, supervision=None, *, noise: float = 1e-12, scenes: tuple[str, ...] | None = None
+    travel: TravelFitSettings,
+    supervision=None,
+    *,
+    noise: float = 1e-12,
+    scenes: tuple[str, ...] | None = None,
+    profiles: dict | None = None,
 ) -> dict[str, float]:
     """Per preference's training scene (or those of them named in ``scenes``): the largest change
     of a features fit's weight, over its largest weight, when its target directions carry
-    ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``)."""
+    ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``). The noiseless fit is taken from
+    ``profiles`` (:func:`gate_profiles`) where it holds the scene."""
     from hfnav.planner.travel_fit import TravelScene, fit_travel_model
     from hfnav.sim.learning import load_demos, supervision_for
     from hfnav.sim.planning import build_problem
@@ -408,7 +431,10 @@ def fit_change_under_noise(
         problem = build_problem(load_scenario(pair.train))
         sup = supervision_for(problem, load_demos(problem), supervision or default_supervision("features"))
         weights = []
-        for seed in (None, *GATE_SEEDS):
+        if profiles and pair.train.stem in profiles:
+            d = profiles[pair.train.stem].data
+            weights.append(np.concatenate([d["fwd"], d["lat"], d["chiral"]]))
+        for seed in (*([] if weights else [None]), *GATE_SEEDS):
             direction = sup.direction
             if seed is not None:
                 direction = direction * (1.0 + noise * np.random.default_rng(seed).standard_normal(direction.shape))
@@ -422,22 +448,21 @@ def fit_change_under_noise(
     return out
 
 
-def random_pair_drives(travel: TravelFitSettings, supervision=None, *, rng: np.random.Generator) -> dict:
+def random_pair_drives(
+    travel: TravelFitSettings, supervision=None, *, rng: np.random.Generator, profiles: dict | None = None
+) -> dict:
     """``{episodes, reached, collisions}`` over ``GATE_PAIRS`` random pairs per scene of
     ``OWN_DEMO_SCENES``, each driven with every preference's features profile (learned on its
-    training scene with these settings)."""
-    from hfnav.sim.learning import load_demos
+    training scene with these settings; taken from ``profiles``, :func:`gate_profiles`, if given)."""
     from hfnav.sim.planning import build_problem
     from hfnav.sim.profile_safety import profile_safety
     from hfnav.sim.scenario import load_scenario
 
     scenes = {n: build_problem(load_scenario(PAIRS.parent.parent / f"{n}.toml")) for n in OWN_DEMO_SCENES}
-    profiles = {}
-    for pair in (p for p in load_pairs() if p.train_role == "train"):
-        problem = build_problem(load_scenario(pair.train))
-        # Any scene, and no clearance floor: this gate counts arrivals and collisions only.
-        profiles[pair.name] = (_features_profile(problem, load_demos(problem), travel, supervision), None, 0.0)
-    rows = [r for r in profile_safety(scenes, profiles, pairs=GATE_PAIRS, rng=rng) if r["profile"] != "generic"]
+    fits = profiles or gate_profiles(travel, supervision)
+    # Any scene, and no clearance floor: this gate counts arrivals and collisions only.
+    chosen = {p.name: (fits[p.train.stem], None, 0.0) for p in load_pairs() if p.train_role == "train"}
+    rows = profile_safety(scenes, chosen, pairs=GATE_PAIRS, rng=rng, generic=False)
     return {k: int(sum(r[k] for r in rows)) for k in ("episodes", "reached", "collisions")}
 
 
@@ -453,15 +478,16 @@ def passes_gates(row: dict, *, rng: np.random.Generator, say=lambda s: None, cac
         return row["gate_failed"] is None
     gates = row["gates"] = {}
     row["gate_failed"] = None
-    gates["own_demo_m"] = own_demo_distances(travel, sup)
+    fits = gate_profiles(travel, sup)
+    gates["own_demo_m"] = own_demo_distances(travel, sup, profiles=fits)
     if max(gates["own_demo_m"].values()) > NO_REGRESSION_M:
         row["gate_failed"] = "own demonstration"
     else:
-        gates["fit_change"] = fit_change_under_noise(travel, sup)
+        gates["fit_change"] = fit_change_under_noise(travel, sup, profiles=fits)
         if max(gates["fit_change"].values()) > FIT_RTOL:
             row["gate_failed"] = "rounding"
         else:
-            gates["random_pairs"] = random_pair_drives(travel, sup, rng=rng)
+            gates["random_pairs"] = random_pair_drives(travel, sup, rng=rng, profiles=fits)
             d = gates["random_pairs"]
             if d["reached"] < d["episodes"] or d["collisions"]:
                 row["gate_failed"] = "random pairs"
@@ -496,7 +522,9 @@ def select_hyperparameters(
     A features setting must also pass :func:`passes_gates` (asked of the best rows until one
     passes; ``gate_seed`` seeds its random pairs, ``gate_cache`` keeps its answers across sweeps):
     no regression on the shipped scenes' own demonstrations, a fit that does not depend on
-    rounding, every random-pair drive arriving. None of them uses a test case."""
+    rounding, every random-pair drive arriving. None of them uses a test case. Where no setting
+    meets every condition, ``selected`` is None: the rule chooses nothing, and each row's
+    ``failed_cases`` and ``gate_failed`` say why."""
     grid = grid or (FEATURE_GRID if kind == "features" else CELLS_GRID)
     if len({frozenset(cfg) for cfg in grid}) != 1:
         raise ValueError("every setting of a grid must name the same hyperparameters")
@@ -518,10 +546,12 @@ def select_hyperparameters(
         if any(c["generic"]["hausdorff_to_heldout_m"] is None for c in cases.values()):
             raise ValueError("a validation case's generic drive did not move: nothing to compare with")
         ratios = [_distance(c[method]) / _distance(c["generic"]) for c in cases.values()]
-        ok = all(c[method]["reached_goal"] and c[method]["collisions"] == 0 for c in cases.values())
-        floor = all(
-            c[method]["min_clearance_m"] >= clearance_floor_m(c[method]["demo_min_clearance_m"]) for c in cases.values()
-        )
+        arrived = {k: c[method]["reached_goal"] and c[method]["collisions"] == 0 for k, c in cases.items()}
+        kept = {
+            k: c[method]["min_clearance_m"] >= clearance_floor_m(c[method]["demo_min_clearance_m"])
+            for k, c in cases.items()
+        }
+        ok, floor = all(arrived.values()), all(kept.values())
         rows.append(
             {
                 "settings": cfg,
@@ -529,6 +559,8 @@ def select_hyperparameters(
                 "ratios": [round(x, 3) for x in ratios],
                 "all_reached": ok,
                 "floor_kept": floor,
+                # "pair variant" of each case that did not arrive cleanly, or came under the floor.
+                "failed_cases": [" ".join(k) for k in cases if not (arrived[k] and kept[k])],
             }
         )
         say(f"  {kind} {cfg}: mean ratio {rows[-1]['mean_ratio']}{'' if ok else ' (a case failed)'}"
@@ -543,10 +575,11 @@ def select_hyperparameters(
     return {
         "kind": kind,
         "rows": rows,
-        "best": best["settings"],
-        "selected": chosen["settings"],
-        "selected_mean_ratio": chosen["mean_ratio"],
+        # None where no setting met every condition: nothing is chosen, the shipped setting stays.
+        "best": None if best is None else best["settings"],
+        "selected": None if chosen is None else chosen["settings"],
+        "selected_mean_ratio": None if chosen is None else chosen["mean_ratio"],
         "margin": margin,
         "shipped": shipped_cfg,
-        "agrees": chosen["settings"] == shipped_cfg,
+        "agrees": chosen is not None and chosen["settings"] == shipped_cfg,
     }

@@ -221,6 +221,27 @@ def _passing(sel: dict) -> str:
     return " to pass the gates" if any(r.get("gate_failed") for r in sel["rows"]) else ""
 
 
+def _none_chosen(sel: dict) -> str:
+    """A selection in which no setting met every condition: how many failed which case, and the
+    gates, and that the shipped setting stays."""
+    rows = sel["rows"]
+    failed: dict[str, int] = {}
+    for r in rows:
+        for case in r.get("failed_cases", []):
+            failed[case] = failed.get(case, 0) + 1
+    cases = ", ".join(f"{case} ({n})" for case, n in sorted(failed.items(), key=lambda kv: -kv[1]))
+    gated = sum(1 for r in rows if r.get("gate_failed"))
+    return (
+        f"{len(rows)} settings tried; none reached every validation goal without a collision"
+        f"{',' if gated else ' and'} kept the clearance floor{' and passed the gates' if gated else ''}, so nothing"
+        " is chosen and the shipped "
+        f"setting, {sel['shipped']}, stays ({_shipped_score(sel)})"
+        + (f"; the cases failed, with how many settings failed each: {cases}" if cases else "")
+        + (f"; {gated} admissible setting{'s' if gated > 1 else ''} failed a gate{_gated(sel)}" if gated else "")
+        + "."
+    )
+
+
 def _shipped_score(sel: dict) -> str:
     """How the shipped setting of a selection scored: its mean ratio, or why it was not admissible."""
     row = next((r for r in sel["rows"] if r["settings"] == sel.get("shipped")), None)
@@ -229,7 +250,8 @@ def _shipped_score(sel: dict) -> str:
     if row.get("gate_failed"):
         return f"the shipped setting failed a gate: {row['gate_failed']}"
     if not admissible(row):
-        return "the shipped setting failed a validation case"
+        failed = ", ".join(row.get("failed_cases", []))
+        return "the shipped setting failed a validation case" + (f": {failed}" if failed else "")
     return f"the shipped setting {row['mean_ratio']:.3f}"
 
 
@@ -274,10 +296,14 @@ def transfer_markdown(result: dict) -> list[str]:
                 + f" | {ratio} | {mean_ratio} | {clear} |"
             )
     for sel in result.get("transfer_selection") or []:
+        named = (("spec", "feature bases"), ("pull", "supervision tube"))
+        what = next((name for key, name in named if key in sel["rows"][0]["settings"]), "hyperparameters")
+        if sel["selected"] is None:
+            lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
+                      + _none_chosen(sel)]  # fmt: skip
+            continue
         ok = [r for r in sel["rows"] if admissible(r)]
         best = min(ok, key=lambda r: r["mean_ratio"]) if ok else min(sel["rows"], key=lambda r: r["mean_ratio"])
-        named = (("spec", "feature bases"), ("pull", "supervision tube"))
-        what = next((name for key, name in named if key in sel["selected"]), "hyperparameters")
         kept = sel.get("best", sel["selected"]) != sel["selected"]
         lines += ["", f"**The {what} of the {sel['kind']} model, chosen on validation cases only**: "
                   f"{len(sel['rows'])} settings tried; the best{_passing(sel)}, {best['settings']}, has a mean ratio to the generic "

@@ -253,3 +253,59 @@ def test_a_chair_wedged_in_a_doorway_turns_out_rather_than_standing_still():
     assert got[0] == pytest.approx(asked[0]) and got[1] < -0.3
     kept = rollout_clearance(ctl, xy, yaw, np.array([got]), fn, fp, current=current, accel_limits=accel)[0]
     assert kept >= min(comfort, now)
+
+
+def test_a_chair_driving_itself_creeps_out_of_a_corner_where_it_cannot_turn():
+    """Traced from a validation drive (gallery_v2 driven back, on a wall-following profile): the
+    plan led back past the chair's rear, it backed off towards the north wall, and there, 0.52 m
+    from the east wall, it could neither turn on the spot nor back off further, and stood for 10 s.
+    With ``creep`` it creeps forward on a tight arc the way it was asked to turn, keeping the hard
+    margin; without it (a user's command) the check still refuses."""
+    from hfnav.sim.controller import rollout_clearance
+    from hfnav.sim.planning import build_problem
+    from hfnav.sim.scenario import load_scenario
+    from tests.conftest import SCENARIOS
+
+    problem = build_problem(load_scenario(SCENARIOS / "validation" / "gallery_v2_return.toml"))
+    sc = problem.scenario
+    ctl = sc.controller
+    fn = check_clearance(problem.grid, ctl, border=False, geometry=problem.obstacles)
+    fp = footprint_offsets_m(sc.chair.length_m, sc.chair.width_m)
+    accel = (sc.chair.max_accel_mps2, sc.chair.max_yaw_accel_radps2)
+    xy, yaw, asked = np.array([8.4, 8.21]), -np.pi / 2, (0.0, -4.87)
+    now = float(fn(footprint_points_m(xy, yaw, fp)).min())
+    common = dict(now_m=now, clearance_fn=fn, offsets_m=fp, current=(0.0, 0.0), accel_limits=accel)
+    assert checked_command(ctl, xy, yaw, *asked, **common) == (0.0, 0.0)
+    got = checked_command(ctl, xy, yaw, *asked, **common, creep=True)
+    assert got[0] == pytest.approx(0.15) and got[1] < 0.0  # forward, turning right as asked
+    kept = rollout_clearance(ctl, xy, yaw, np.array([got]), fn, fp, current=(0.0, 0.0), accel_limits=accel)[0]
+    assert kept >= min(ctl.footprint_margin_m, now)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_creeping_changes_only_a_refusal_and_keeps_the_hard_margin(seed):
+    """Random poses near walls and random requests: with ``creep`` the check answers as without it,
+    except where it refused (0, 0); there it either still refuses or creeps forward slowly, and
+    that command keeps the hard margin over the rollout."""
+    from hfnav.sim.controller import rollout_clearance
+
+    rng = np.random.default_rng(seed)
+    grid = _walled_grid(rng)
+    settings = ControllerSettings()
+    fn = check_clearance(grid, settings, border=False)
+    fp = footprint_offsets_m(1.0, 0.6)
+    limits = (0.8, 2.0)
+    crept = 0
+    for xy, yaw, now in _poses_clear_of(grid, fn, fp, rng, 400, 0.0):
+        v, omega = float(rng.choice([0.0, rng.uniform(0.0, 1.0)])), float(rng.uniform(-3, 3))
+        kw = dict(now_m=now, clearance_fn=fn, offsets_m=fp, current=(0.0, 0.0), accel_limits=limits)
+        plain = checked_command(settings, xy, yaw, v, omega, **kw)
+        got = checked_command(settings, xy, yaw, v, omega, **kw, creep=True)
+        if plain != (0.0, 0.0) or got == (0.0, 0.0):
+            assert got == plain
+            continue
+        crept += 1
+        assert got[0] == pytest.approx(0.15) and abs(got[1]) <= 0.6
+        kept = rollout_clearance(settings, xy, yaw, np.array([got]), fn, fp, current=(0.0, 0.0), accel_limits=limits)
+        assert kept[0] >= min(settings.footprint_margin_m, now)
+    assert crept >= 1  # the poses reach a refusal that creeping resolves

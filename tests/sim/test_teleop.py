@@ -219,3 +219,45 @@ def test_assisted_teleop_in_a_scene_without_a_goal_names_its_places(tmp_path):
     proc = subprocess.run([*base, "--out", str(other), "--input", f"script:{script}"], **run)
     assert proc.returncode == 0, proc.stderr
     assert "assist_goals" not in read_demo_csv(other).header
+
+
+DEMOS = sorted(p for p in SCENARIOS.rglob("demos/*.csv"))
+
+
+def _header(path) -> dict:
+    out = {}
+    for line in path.read_text().splitlines():
+        if not line.startswith("# "):
+            break
+        key, _, value = line[2:].partition(": ")
+        out[key] = value
+    return out
+
+
+def test_every_shipped_demonstration_names_its_scenario_and_its_script():
+    """A shipped demonstration is recorded by driving, from a script kept beside it."""
+    assert len(DEMOS) >= 27
+    for csv in DEMOS:
+        head = _header(csv)
+        assert (ROOT / head["scenario_file"]).is_file(), csv
+        source = head["input"]
+        assert source.startswith("script:"), csv
+        script = ROOT / source.removeprefix("script:")
+        assert script.is_file() and script.parent == csv.parent, csv
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("csv", DEMOS, ids=lambda p: p.stem)
+def test_a_shipped_demonstration_is_reproduced_by_its_script(csv, tmp_path):
+    """Replaying the script in the same scenario drives the recorded path again (to 1 cm)."""
+    head = _header(csv)
+    out = tmp_path / "again.csv"
+    cmd = ["teleop", head["scenario_file"], "--out", str(out), "--input", head["input"]]
+    proc = subprocess.run(
+        [sys.executable, "-m", "hfnav.tools.cli", *cmd],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    then, now = read_demo_csv(csv), read_demo_csv(out)
+    assert len(then.t_s) == len(now.t_s)
+    assert np.abs(then.xy_m - now.xy_m).max() <= 0.01

@@ -61,6 +61,24 @@ def test_every_preference_is_validated_on_the_way_out_turned_and_back():
         assert home.task.goal_xy_m != there.task.goal_xy_m and home.task.start_xy_m != there.task.start_xy_m, name
 
 
+def test_every_preference_is_validated_in_two_buildings_both_ways():
+    """One validation building chose on one route's two directions; each preference has a second
+    building, driven both ways, in a building of its own (not the first's, not another's)."""
+    buildings = []
+    for name in PREFERENCES:
+        cases = {c.variant: c for c in PAIRS[name].cases if c.split == "validation"}
+        there, home = (
+            load_scenario(cases["validation_2"].scenario),
+            load_scenario(cases["validation_2_reverse"].scenario),
+        )
+        assert there.scene == home.scene and there.heldout_demos and home.heldout_demos, name
+        assert home.task.goal_xy_m != there.task.goal_xy_m, name
+        first = load_scenario(cases["validation"].scenario)
+        assert there.scene != first.scene, name
+        buildings += [first.scene, there.scene]
+    assert all(a != b for i, a in enumerate(buildings) for b in buildings[i + 1 :])
+
+
 def test_the_per_cell_profile_is_validated_on_return_trips_in_two_buildings():
     """The per-cell hyperparameters are chosen on validation buildings driven back: learned from
     one held-out drive, scored on a held-out drive of the same building from the other end."""
@@ -110,8 +128,8 @@ def test_the_shipped_setting_is_kept_only_within_the_margin_of_the_best():
     failed = [_row({"a": 1}, 0.590, ok=False), _row({"a": 2}, 0.600)]
     assert choose_setting(failed, shipped, margin=0.5)[1]["settings"] == {"a": 2}
     assert choose_setting(rows[1:], shipped, margin=0.5)[1]["settings"] == {"a": 2}
-    with pytest.raises(ValueError, match="no setting"):
-        choose_setting([_row({"a": 1}, 0.1, ok=False)], shipped, margin=0.02)
+    # No admissible row: nothing is chosen (the shipped setting stays as it is).
+    assert choose_setting([_row({"a": 1}, 0.1, ok=False)], shipped, margin=0.02) == (None, None)
     # Nor is one that brought the chair under the clearance floor, however close it came.
     under = [_row({"a": 1}, 0.590, floor=False), _row({"a": 2}, 0.600), _row({"a": 3}, 0.1, floor=False)]
     best, chosen = choose_setting(under, shipped, margin=0.5)
@@ -150,8 +168,9 @@ def test_a_costly_check_is_asked_in_order_of_score_until_one_passes():
     rows = [_row({"a": 3}, 0.40), _row({"a": 2}, 0.55), _row({"a": 1}, 0.56)]
     best, chosen = choose_setting(rows, {"a": 1}, margin=0.02, check=check)
     assert best["settings"] == {"a": 2} and chosen["settings"] == {"a": 1} and asked == [3, 2, 1]
-    with pytest.raises(ValueError, match="no setting .* and passed the gates"):
-        choose_setting([_row({"a": 3}, 0.4)], {"a": 3}, margin=0.02, check=check)
+    failing = [_row({"a": 3}, 0.4)]
+    assert choose_setting(failing, {"a": 3}, margin=0.02, check=check) == (None, None)
+    assert failing[0]["gate_failed"] == "own demonstration"
 
 
 def test_the_shipped_bases_are_named_among_the_variants():
@@ -200,12 +219,16 @@ def test_the_features_fit_does_not_depend_on_rounding():
     evaluations on 1e-12 noise in its features, and its drive 0.3 m apart. (The selection's gate
     asks the same of all three preferences' fits, to 1e-3.)"""
     from hfnav.planner.travel_fit import TRAVEL_SUPERVISION, TravelFitSettings, TravelScene, fit_travel_model
+    from hfnav.sim import transfer
     from hfnav.sim.learning import load_demos, supervision_for
     from hfnav.sim.planning import build_problem
     from hfnav.sim.transfer import fit_change_under_noise
 
     change = fit_change_under_noise(TravelFitSettings(), scenes=(PAIRS["keep_right"].train.stem,))
     assert list(change) == [PAIRS["keep_right"].train.stem] and change["office"] <= 1e-4
+    # The gates pass the noiseless fit in, learned as `hfnav learn` learns it: the same answer.
+    shared = transfer.gate_profiles(TravelFitSettings())
+    assert fit_change_under_noise(TravelFitSettings(), scenes=("office",), profiles=shared) == change
     problem = build_problem(load_scenario(PAIRS["keep_right"].train))
     sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
     scene = TravelScene(problem.cspace.occupied, problem.goal, problem.resolution_m, sup)
@@ -233,18 +256,20 @@ def test_the_gates_stop_at_the_first_that_fails_and_say_which(monkeypatch):
 
         return run
 
+    monkeypatch.setattr(transfer, "gate_profiles", lambda *a, **k: calls.append("fits") or {})
     monkeypatch.setattr(transfer, "own_demo_distances", measure("own"))
     monkeypatch.setattr(transfer, "fit_change_under_noise", measure("noise"))
     monkeypatch.setattr(transfer, "random_pair_drives", measure("pairs"))
     rng = np.random.default_rng(0)
     row = {"settings": {"radius_cell": 4.0, "pull": 0.5}, "mean_ratio": 0.5, "all_reached": True}
-    assert transfer.passes_gates(row, rng=rng) and row["gate_failed"] is None and calls == ["own", "noise", "pairs"]
-    assert transfer.passes_gates(row, rng=rng) and len(calls) == 3  # asked once
+    every = ["fits", "own", "noise", "pairs"]  # the profiles are fitted once, for all three gates
+    assert transfer.passes_gates(row, rng=rng) and row["gate_failed"] is None and calls == every
+    assert transfer.passes_gates(row, rng=rng) and len(calls) == 4  # asked once
     for name, bad, reason, asked in (
-        ("own", {"apartment": 0.26}, "own demonstration", ["own"]),
-        ("noise", {"gallery": 2e-3}, "rounding", ["own", "noise"]),
-        ("pairs", {"episodes": 300, "reached": 299, "collisions": 0}, "random pairs", ["own", "noise", "pairs"]),
-        ("pairs", {"episodes": 300, "reached": 300, "collisions": 1}, "random pairs", ["own", "noise", "pairs"]),
+        ("own", {"apartment": 0.26}, "own demonstration", every[:2]),
+        ("noise", {"gallery": 2e-3}, "rounding", every[:3]),
+        ("pairs", {"episodes": 300, "reached": 299, "collisions": 0}, "random pairs", every),
+        ("pairs", {"episodes": 300, "reached": 300, "collisions": 1}, "random pairs", every),
     ):
         good, calls[:] = dict(measures[name]), []
         measures[name] = bad
@@ -271,6 +296,7 @@ def test_the_gates_answer_once_per_setting_across_sweeps(monkeypatch):
     from hfnav.sim import transfer
 
     calls = []
+    monkeypatch.setattr(transfer, "gate_profiles", lambda *a, **k: {})
     monkeypatch.setattr(transfer, "own_demo_distances", lambda *a, **k: calls.append(1) or {"office": 0.3})
     cache, rng = {}, np.random.default_rng(0)
     first = {"settings": {"l2": 1e-4}, "mean_ratio": 0.5, "all_reached": True}

@@ -161,6 +161,21 @@ def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
     assert "(the shipped setting failed a gate: rounding)." in "\n".join(
         bench.transfer_markdown({"transfer_selection": [gated]})
     )
+    # No setting met every condition: nothing is chosen, the shipped setting stays, and the cases
+    # failed are counted.
+    cases = (["w reverse", "k same"], ["w reverse"])
+    none = dict(
+        kept,
+        rows=[dict(row({"spec": n}, r), floor_kept=False, failed_cases=c) for n, r, c in zip("ab", (0.6, 0.5), cases, strict=True)],
+        best=None, selected=None, selected_mean_ratio=None, agrees=False,
+    )  # fmt: skip
+    text = "\n".join(bench.transfer_markdown({"transfer_selection": [none]}))
+    assert (
+        "**The feature bases of the features model, chosen on validation cases only**: 2 settings tried; none reached"
+        " every validation goal without a collision and kept the clearance floor, so nothing is chosen and the"
+        " shipped setting, {'spec': 'a'}, stays (the shipped setting failed a validation case: w reverse, k same);"
+        " the cases failed, with how many settings failed each: w reverse (2), k same (1)." in text
+    )
 
 
 GOOD_DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
