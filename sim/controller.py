@@ -230,9 +230,11 @@ def checked_command(
     margin, so every candidate is rolled out before that fallback; without it the cheapest
     command of either kind wins, and a slow turn can be taken at speed where driving on could have
     kept the comfort margin. ``reverse`` allows backing off slowly out of a tight corner.
-    ``creep`` allows, where nothing else keeps the hard margin, creeping forward slowly on a tight
-    arc, as a driver turns a long chair where it cannot turn on the spot; it is for a chair
-    driving itself, since it moves the chair where a turn in place was asked. A
+    ``creep`` allows, where the check would otherwise stand the chair still, creeping forward
+    slowly on a tight arc, as a driver turns a long chair where it cannot turn on the spot; it is
+    for a chair driving itself, since it moves the chair where a turn in place was asked. (A
+    back-off that keeps only the hard margin costs more than standing still, so the check stands
+    the chair still rather than take it, creep or not.) A
     candidate too small to move the footprint (``|v| + r |omega|`` under 1 cm/s, ``r`` the
     footprint's reach from the axle) stands still: it is returned only as an exact stop, so a
     refusal reads as ``(0, 0)``. A request that small is returned as it is, or as a stop where
@@ -297,8 +299,8 @@ def checked_command(
         if moving[i]:
             return float(cands[order[i], 0]), float(cands[order[i], 1])
     if creep and v >= 0.0:
-        # Wedged: neither driving on, turning on the spot nor backing off keeps the hard margin.
-        # Creeping forward on a tight arc the way asked moves the long chair to where it can turn.
+        # The chair would stand still: nothing ranked before standing still keeps the margins.
+        # Creeping forward on a tight arc, the way asked first, moves it to where it can turn.
         turn = 1.0 if omega >= 0.0 else -1.0
         ahead = np.array([(_CREEP_MPS, turn * w) for w in (0.6, 0.3, 0.0, -0.3, -0.6)])
         kept = rollout_clearance(

@@ -321,7 +321,7 @@ def admissible(row: dict) -> bool:
     )
 
 
-def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None) -> tuple[dict, dict]:
+def choose_setting(rows: list[dict], shipped: dict, *, margin: float, check=None) -> tuple[dict | None, dict | None]:
     """The best row (lowest ``mean_ratio`` among the :func:`admissible`) and the chosen one: the
     ``shipped`` setting's row if it is admissible and its mean ratio is at most ``1 + margin``
     times the best's, else the best. ``(None, None)`` if no row is admissible (and passes
@@ -390,7 +390,7 @@ def own_demo_distances(
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
-    profiles = profiles or gate_profiles(travel, supervision)
+    profiles = gate_profiles(travel, supervision) if profiles is None else profiles
     out = {}
     for name in OWN_DEMO_SCENES:
         problem = build_problem(load_scenario(PAIRS.parent.parent / f"{name}.toml"))
@@ -434,7 +434,7 @@ def fit_change_under_noise(
         if profiles and pair.train.stem in profiles:
             d = profiles[pair.train.stem].data
             weights.append(np.concatenate([d["fwd"], d["lat"], d["chiral"]]))
-        for seed in (*([] if weights else [None]), *GATE_SEEDS):
+        for seed in GATE_SEEDS if weights else (None, *GATE_SEEDS):
             direction = sup.direction
             if seed is not None:
                 direction = direction * (1.0 + noise * np.random.default_rng(seed).standard_normal(direction.shape))
@@ -459,7 +459,7 @@ def random_pair_drives(
     from hfnav.sim.scenario import load_scenario
 
     scenes = {n: build_problem(load_scenario(PAIRS.parent.parent / f"{n}.toml")) for n in OWN_DEMO_SCENES}
-    fits = profiles or gate_profiles(travel, supervision)
+    fits = gate_profiles(travel, supervision) if profiles is None else profiles
     # Any scene, and no clearance floor: this gate counts arrivals and collisions only.
     chosen = {p.name: (fits[p.train.stem], None, 0.0) for p in load_pairs() if p.train_role == "train"}
     rows = profile_safety(scenes, chosen, pairs=GATE_PAIRS, rng=rng, generic=False)

@@ -258,9 +258,10 @@ def test_a_chair_wedged_in_a_doorway_turns_out_rather_than_standing_still():
 def test_a_chair_driving_itself_creeps_out_of_a_corner_where_it_cannot_turn():
     """Traced from a validation drive (gallery_v2 driven back, on a wall-following profile): the
     plan led back past the chair's rear, it backed off towards the north wall, and there, 0.52 m
-    from the east wall, it could neither turn on the spot nor back off further, and stood for 10 s.
-    With ``creep`` it creeps forward on a tight arc the way it was asked to turn, keeping the hard
-    margin; without it (a user's command) the check still refuses."""
+    from the east wall, it could not turn on the spot, and the check stood it still (backing off
+    further ranks after standing still) for 10 s. With ``creep`` it creeps forward on a tight arc
+    the way it was asked to turn, keeping the hard margin; without it (a user's command) the check
+    still stands it still."""
     from hfnav.sim.controller import rollout_clearance
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario

@@ -72,7 +72,8 @@ def test_every_preference_is_validated_in_two_buildings_both_ways():
             load_scenario(cases["validation_2_reverse"].scenario),
         )
         assert there.scene == home.scene and there.heldout_demos and home.heldout_demos, name
-        assert home.task.goal_xy_m != there.task.goal_xy_m, name
+        # The way back: from where the first drive ended to where it began.
+        assert (home.task.start_xy_m,) == there.task.goal_xy_m and home.task.goal_xy_m == (there.task.start_xy_m,), name
         first = load_scenario(cases["validation"].scenario)
         assert there.scene != first.scene, name
         buildings += [first.scene, there.scene]
