@@ -375,7 +375,8 @@ def bench_transfer_selection(quick: bool, rng: np.random.Generator, say) -> list
     """How the shipped transfer hyperparameters were chosen, re-run: every setting of the grids in
     ``sim/transfer.py`` on the validation cases only: the features model's weights, its bases and
     its supervision tube, with the gates of the settings they would choose, and the per-cell
-    profile's (full bench only: over an hour, not yet timed whole with the gates)."""
+    profile's (full bench only: its four sweeps took 50 min in all on 2026-12-24, run on two
+    processes, 26 min of wall time)."""
     if quick:
         return []
     from hfnav.sim.transfer import SPEC_GRID, TUBE_GRID, select_hyperparameters
