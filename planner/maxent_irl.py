@@ -300,16 +300,27 @@ def fit_maxent_irl(
     spec: FeatureSpec | TravelSpec | None = None,
     l2: float = 1e-2,
     max_evaluations: int = 60,
+    handed: bool | None = None,
 ) -> IrlResult:
-    """Fit ``theta`` on scenes of (occupied, goal, resolution_m, demos as cell-coordinate polylines)."""
+    """Fit ``theta`` on scenes of (occupied, goal, resolution_m, demos as cell-coordinate polylines).
+
+    ``handed`` False (a preference declared the same whichever side, as the frame-of-travel
+    fits take it) holds the direction-aware features' odd weights at zero: a cost on a signed
+    lateral position is a handed cost.
+    """
     spec = spec or FeatureSpec()
     objective = MaxEntObjective(scenes, spec, l2)
     start = time.perf_counter()
+    n = n_features(spec)
+    bounds = None
+    if handed is False and isinstance(spec, TravelSpec):
+        bounds = [(None, None)] * spec.n_even + [(0.0, 0.0)] * spec.n_odd
     res = minimize(
         objective,
-        np.zeros(n_features(spec)),
+        np.zeros(n),
         jac=True,
         method="L-BFGS-B",
+        bounds=bounds,
         options={"maxfun": max_evaluations, "maxiter": max_evaluations},
     )
     return IrlResult(IrlModel(res.x, spec), objective.evaluations, time.perf_counter() - start, float(res.fun))

@@ -3,7 +3,8 @@
 Four kinds (``kind``):
 
 ``cells``          a feature model plus a per-cell residual drift (2, rows, cols) in the frame
-                   of travel (:class:`hfnav.planner.travel.TravelCells`): one map, any goal on it.
+                   of travel, and for a preference declared not handed a per-cell place vector
+                   (2, rows, cols) (:class:`hfnav.planner.travel.TravelCells`): one map, any goal on it.
 ``features``       a direction-aware model on local features (:class:`hfnav.planner.travel.TravelModel`):
                    any map, any heading.
 ``cells-axis``     eq. 2's parameters t (3, rows, cols) per cell, as the paper learns them: one
@@ -87,7 +88,7 @@ class Profile:
     grid : GridFingerprint
         The C-space grid it was learned on.
     data : dict of str -> ndarray
-        The kind's arrays: ``residual`` and ``model_*`` (cells), ``params`` (cells-axis), the
+        The kind's arrays: ``residual``, ``model_*`` and optionally ``place_xy`` (cells), ``params`` (cells-axis), the
         model's (features kinds).
     provenance : dict
     """
@@ -246,17 +247,21 @@ def _profile_from(data, headers: dict, path: Path) -> Profile:
     if version == 1 and "params" in headers:
         arrays["params"] = "params"
     want = {"cells": ("residual", (2, *shape)), "cells-axis": ("params", (3, *shape))}.get(kind)
+    grid_sized = {want[0]: want[1]} if want is not None else {}
+    if kind == "cells":
+        grid_sized["place_xy"] = (2, *shape)  # optional: a preference declared not handed
     payload = {}
     for name, key in arrays.items():
-        expect = want[1] if want is not None and name == want[0] else None
+        expect = grid_sized.get(name)
         got = headers[key][0]
         if (expect is not None and got != expect) or (expect is None and int(np.prod(got)) > 100_000):
             raise ProfileError(f"{path}: '{key}' has shape {got}" + (f", expected {expect}" if expect else ""))
         payload[name] = _numbers(data, key, path, expect)
     if want is not None and want[0] not in payload:
         raise ProfileError(f"{path}: a '{kind}' profile needs '{want[0]}' of shape {want[1]}")
-    if kind in ("cells", "cells-axis") and np.abs(payload[want[0]]).max(initial=0.0) > 1e6:
-        raise ProfileError(f"{path}: '{want[0]}' holds values beyond 1e6; not a learned profile")
+    for name in grid_sized:
+        if name in payload and np.abs(payload[name].astype(float)).max(initial=0.0) > 1e6:
+            raise ProfileError(f"{path}: '{arrays[name]}' holds values beyond 1e6; not a learned profile")
     try:
         provenance = json.loads(_text(data, "provenance", path))
     except json.JSONDecodeError as exc:

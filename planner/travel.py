@@ -39,6 +39,12 @@ Features, and handedness
     *handed* preference such as "keep right" also needs ``b_lat`` to have an even part, which
     :class:`TravelModel` keeps as separate weights (``chiral``) that fitting penalises more
     than the rest, so that a profile is handed only where its demonstrations are.
+
+    One drive cannot tell a hand ("keep right") from a side of the place ("follow the wall I am
+    beside"): they part only on the way back. So the user can say which
+    (:func:`hfnav.planner.travel_fit.fit_travel_model`'s ``handed``): a preference declared not
+    handed has no ``chiral`` part, and a per-cell profile of it pulls sideways to the same side
+    of each place whichever way the chair travels (:class:`TravelCells`' ``place_xy``).
 """
 
 from __future__ import annotations
@@ -407,31 +413,55 @@ class TravelModel:
 class TravelCells:
     """A per-cell profile for one grid and any goal on it: a :class:`TravelModel` (the preference,
     which turns with every route) plus a per-cell residual drift ``(2, rows, cols)`` in the frame
-    of travel (what is particular to this map's places)."""
+    of travel (what is particular to this map's places).
+
+    ``place_xy`` (2, rows, cols), optional, is a per-cell vector in the grid's axes ``(x, y)``
+    whose lateral part is added to the lateral drift: ``b_lat += place . l``. Its pull is to the
+    same side of the place whichever way the chair travels (a return trip keeps by the same
+    wall), where the residual's lateral drift keeps the same hand (a return trip keeps right, on
+    the other side). A profile of a preference declared not handed has it, and a residual
+    lateral drift of zero.
+    """
 
     model: TravelModel
     residual: np.ndarray
+    place_xy: np.ndarray | None = None
 
     def params(
         self, occupied: np.ndarray, resolution_m: float, goal: np.ndarray, direction: np.ndarray | None = None
     ) -> np.ndarray:
         """Eq. 2's parameters (3, rows, cols) toward ``goal``."""
-        if self.residual.shape != (2, *occupied.shape):
-            raise ValueError(f"the residual has shape {self.residual.shape[1:]}, the grid {occupied.shape}")
+        for name in ("residual", "place_xy"):
+            got = getattr(self, name)
+            if got is not None and got.shape != (2, *occupied.shape):
+                raise ValueError(f"the {name} has shape {got.shape[1:]}, the grid {occupied.shape}")
         flat = self.residual.reshape(2, -1)
+        place = None if self.place_xy is None else self.place_xy.reshape(2, -1)
 
         def b_at(cells, d):
             feats = travel_features(occupied, goal, resolution_m, d, self.model.spec, cells)
-            return self.model.drift(feats) + flat[:, cells]
+            b = self.model.drift(feats) + flat[:, cells]
+            if place is not None:
+                fd = d.reshape(2, -1)[:, cells]
+                b[1] += place[1, cells] * fd[0] - place[0, cells] * fd[1]  # place . (-d_y, d_x)
+            return b
 
         return _apply(occupied, b_at, goal, direction)
 
     def to_arrays(self) -> dict:
-        return {"residual": self.residual, **{f"model_{k}": v for k, v in self.model.to_arrays().items()}}
+        extra = {} if self.place_xy is None else {"place_xy": self.place_xy}
+        return {"residual": self.residual, **extra, **{f"model_{k}": v for k, v in self.model.to_arrays().items()}}
 
     @classmethod
     def from_arrays(cls, arrays: dict) -> TravelCells:
-        residual = np.asarray(arrays["residual"])
-        if residual.dtype.kind not in "iuf" or residual.ndim != 3 or len(residual) != 2:
-            raise ValueError(f"the residual must be numbers of shape (2, rows, cols), got {residual.shape}")
-        return cls(TravelModel.from_arrays(arrays, "model_"), residual.astype(float))
+        def grid_array(name):
+            a = np.asarray(arrays[name])
+            if a.dtype.kind not in "iuf" or a.ndim != 3 or len(a) != 2:
+                raise ValueError(f"the {name} must be numbers of shape (2, rows, cols), got {a.shape}")
+            return a.astype(float)
+
+        residual = grid_array("residual")
+        place = grid_array("place_xy") if "place_xy" in arrays else None
+        if place is not None and place.shape != residual.shape:
+            raise ValueError(f"place_xy has shape {place.shape}, the residual {residual.shape}")
+        return cls(TravelModel.from_arrays(arrays, "model_"), residual, place)

@@ -12,7 +12,8 @@ carries it to the travel-frame drift ``b``, and the chain rule to the model's we
 * :func:`fit_travel_cells` fits a per-cell profile on one grid for one or more goals: a feature
   model (which carries the preference to other goals and directions) plus a per-cell residual
   drift with L2 and a graph-Laplacian smoothness between neighbouring free cells (what is
-  particular to the map's places).
+  particular to the map's places). For a preference declared not handed, the residual's lateral
+  part is a per-cell place vector instead (``TravelCells.place_xy``), under the same penalties.
 """
 
 from __future__ import annotations
@@ -258,7 +259,12 @@ class _ModelPart:
     """The feature model's share of theta: its weights, features per scene and penalty."""
 
     def __init__(
-        self, scenes: list[TravelScene], prepared: list[_Scene], spec: TravelSpec, settings: TravelFitSettings
+        self,
+        scenes: list[TravelScene],
+        prepared: list[_Scene],
+        spec: TravelSpec,
+        settings: TravelFitSettings,
+        handed: bool | None,
     ):
         self.spec = spec
         self.feats = [
@@ -266,27 +272,41 @@ class _ModelPart:
             for s, p in zip(scenes, prepared, strict=True)
         ]
         self.ne, self.no = spec.n_even, spec.n_odd
-        self.n = 2 * self.ne + self.no
-        self.weight = np.concatenate([np.full(self.ne + self.no, settings.l2), np.full(self.ne, settings.chiral_l2)])
+        self.chiral = handed is not False
+        self.n = self.ne * (1 + self.chiral) + self.no
+        chiral_l2 = settings.l2 if handed else settings.chiral_l2
+        self.weight = np.concatenate(
+            [np.full(self.ne + self.no, settings.l2), np.full(self.n - self.ne - self.no, chiral_l2)]
+        )
 
     def model(self, w: np.ndarray) -> TravelModel:
         ne, no = self.ne, self.no
-        return TravelModel(w[:ne], w[ne : ne + no], w[ne + no :], self.spec)
+        chiral = w[ne + no :] if self.chiral else np.zeros(ne)
+        return TravelModel(w[:ne], w[ne : ne + no], chiral, self.spec)
 
     def drifts(self, w: np.ndarray):
         """Per scene: the drift (2, n) and the map from its gradient to a gradient in ``w``."""
         m = self.model(w)
         for f in self.feats:
-            yield m.drift(f), lambda g, f=f: np.concatenate([g[0] @ f.even.T, g[1] @ f.odd.T, g[1] @ f.even.T])
+
+            def back(g, f=f):
+                return np.concatenate([g[0] @ f.even.T, g[1] @ f.odd.T] + [g[1] @ f.even.T] * self.chiral)
+
+            yield m.drift(f), back
 
     def penalty(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         return 0.5 * float(self.weight @ w**2), self.weight * w
 
 
-def model_objective(scenes: list[TravelScene], *, spec: TravelSpec, settings: TravelFitSettings) -> TravelObjective:
-    """The objective of a :class:`TravelModel` on one or more scenes (any maps, goals, directions)."""
+def model_objective(
+    scenes: list[TravelScene], *, spec: TravelSpec, settings: TravelFitSettings, handed: bool | None = None
+) -> TravelObjective:
+    """The objective of a :class:`TravelModel` on one or more scenes (any maps, goals, directions).
+
+    ``handed`` is what the user declared of the preference (:func:`fit_travel_model`).
+    """
     prepared = [_Scene(s, settings) for s in scenes]
-    part = _ModelPart(scenes, prepared, spec, settings)
+    part = _ModelPart(scenes, prepared, spec, settings, handed)
     return TravelObjective(
         _objective(prepared, part.drifts, part.penalty), part.n, part.model, [p.objective.sup_cells for p in prepared]
     )
@@ -297,12 +317,21 @@ def fit_travel_model(
     *,
     spec: TravelSpec | None = None,
     settings: TravelFitSettings | None = None,
+    handed: bool | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> TravelFit:
     """Fit a :class:`TravelModel` on one or more scenes (any maps, goals and directions), on
-    the features of ``spec`` (default: the settings')."""
+    the features of ``spec`` (default: the settings').
+
+    ``handed`` is what the user declared of the preference. ``False`` (the same whichever side:
+    "a wide berth", "follow the wall I am beside"): the model has no handed part, so it is
+    mirror-equivariant, treating left and right alike: driven back, it keeps to the walls and
+    obstacles beside it, on whichever hand they are. ``True`` ("keep
+    right"): the handed part is penalised as the rest (``l2``). ``None`` (not said): the fit
+    decides, with the handed part penalised more (``chiral_l2``).
+    """
     settings = settings or TravelFitSettings()
-    objective = model_objective(scenes, spec=spec or settings.spec, settings=settings)
+    objective = model_objective(scenes, spec=spec or settings.spec, settings=settings, handed=handed)
     return _fit(objective, settings.learn, progress)
 
 
@@ -321,15 +350,24 @@ def _laplacian(free: np.ndarray) -> sp.csr_matrix:
 
 
 def cells_objective(
-    scenes: list[TravelScene], *, settings: TravelFitSettings, spec: TravelSpec | None = None
+    scenes: list[TravelScene],
+    *,
+    settings: TravelFitSettings,
+    spec: TravelSpec | None = None,
+    handed: bool | None = None,
 ) -> TravelObjective:
     """The objective of a per-cell profile (a feature model plus a per-cell residual drift) on
-    one grid, for demonstrations toward one or more goals on it."""
+    one grid, for demonstrations toward one or more goals on it.
+
+    With ``handed`` False the residual's lateral part is a place vector (``TravelCells.place_xy``):
+    the residual is ``(b_fwd, place_x, place_y)`` per free cell, and the model's lateral drift gets
+    ``place . l`` added; ``cell_l2`` and ``smooth`` then penalise ``(b_fwd, place_x, place_y)``.
+    """
     shape = scenes[0].occupied.shape
     if any(s.occupied.shape != shape or (s.occupied != scenes[0].occupied).any() for s in scenes):
         raise ValueError("a per-cell profile is learned on one grid: every scene must have the same occupancy")
     prepared = [_Scene(s, settings) for s in scenes]
-    part = _ModelPart(scenes, prepared, spec or settings.cells_spec, settings)
+    part = _ModelPart(scenes, prepared, spec or settings.cells_spec, settings, handed)
     free = ~scenes[0].occupied
     cells = np.flatnonzero(free)
     where = np.full(free.size, -1)
@@ -337,34 +375,48 @@ def cells_objective(
     slots = [where[p.objective.cells] for p in prepared]
     lap = _laplacian(free)
     n, m = len(cells), part.n
+    place = handed is False
+    q = 2 + place  # (b_fwd, b_lat) per cell, or (b_fwd, place_x, place_y)
+    lefts = [np.stack([-p.d[1], p.d[0]]) for p in prepared]
 
     def split(theta):
-        residual = theta[m:].reshape(2, n)
-        for (b, back_w), k in zip(part.drifts(theta[:m]), slots, strict=True):
+        residual = theta[m:].reshape(q, n)
+        for (b, back_w), k, left in zip(part.drifts(theta[:m]), slots, lefts, strict=True):
+            if place:
+                res = np.stack([residual[0, k], (residual[1:, k] * left).sum(axis=0)])
+            else:
+                res = residual[:, k]
 
-            def back(g, k=k, back_w=back_w):
-                out = np.zeros((2, n))
-                out[:, k] = g
+            def back(g, k=k, back_w=back_w, left=left):
+                out = np.zeros((q, n))
+                out[0, k] = g[0]
+                out[1:, k] = g[1] * left if place else g[1]
                 return np.concatenate([back_w(g), out.ravel()])
 
-            yield b + residual[:, k], back
+            yield b + res, back
 
     def penalty(theta):
         value, grad_w = part.penalty(theta[:m])
         # Means over the free cells, like the loss over the supervised ones, so the weights do
         # not depend on the size of the map.
-        r = theta[m:].reshape(2, n)
-        lr = np.stack([lap @ r[0], lap @ r[1]])
+        r = theta[m:].reshape(q, n)
+        lr = np.stack([lap @ row for row in r])
         value += (0.5 * settings.cell_l2 * float((r * r).sum()) + 0.5 * settings.smooth * float((r * lr).sum())) / n
         return value, np.concatenate([grad_w, (settings.cell_l2 * r + settings.smooth * lr).ravel() / n])
 
     def profile(theta):
+        r = theta[m:].reshape(q, n)
         residual = np.zeros((2, free.size))
-        residual[:, cells] = theta[m:].reshape(2, n)
-        return TravelCells(part.model(theta[:m]), residual.reshape(2, *shape))
+        residual[0, cells] = r[0]
+        if not place:
+            residual[1, cells] = r[1]
+            return TravelCells(part.model(theta[:m]), residual.reshape(2, *shape))
+        place_xy = np.zeros((2, free.size))
+        place_xy[:, cells] = r[1:]
+        return TravelCells(part.model(theta[:m]), residual.reshape(2, *shape), place_xy.reshape(2, *shape))
 
     return TravelObjective(
-        _objective(prepared, split, penalty), m + 2 * n, profile, [p.objective.sup_cells for p in prepared]
+        _objective(prepared, split, penalty), m + q * n, profile, [p.objective.sup_cells for p in prepared]
     )
 
 
@@ -372,8 +424,13 @@ def fit_travel_cells(
     scenes: list[TravelScene],
     *,
     settings: TravelFitSettings | None = None,
+    handed: bool | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> TravelFit:
-    """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it."""
+    """Fit a per-cell profile on one grid, from demonstrations toward one or more goals on it.
+
+    ``handed`` as in :func:`fit_travel_model`; declared False, the profile's pull to one side of
+    a place is the same side whichever way the chair travels (``TravelCells.place_xy``).
+    """
     settings = settings or TravelFitSettings()
-    return _fit(cells_objective(scenes, settings=settings), settings.cells_learn, progress)
+    return _fit(cells_objective(scenes, settings=settings, handed=handed), settings.cells_learn, progress)

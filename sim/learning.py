@@ -37,6 +37,7 @@ __all__ = [
     "Demonstration",
     "Learned",
     "check_reaches_goal",
+    "declared_hand",
     "default_supervision",
     "learn_cells",
     "learn_profile",
@@ -161,6 +162,21 @@ def learn_cells(
         raise LearningError(f"{problem.scenario.path}: {exc}") from None
 
 
+def declared_hand(items: list[tuple[PlanningProblem, list[Demonstration]]]) -> bool | None:
+    """What the items' scenarios declare of the preference's hand (``[learn] handed``): the value
+    those that say agree on, or None if none says. Refused if two say otherwise."""
+    said = {}
+    for p, _ in items:
+        if p.scenario.learn.handed is not None:
+            said.setdefault(p.scenario.learn.handed, p.scenario.path)
+    if len(said) > 1:
+        raise TaskError(
+            f"{said[False]}: [learn] handed = false, but {said[True]} says true; one profile is one "
+            "preference: learn them apart, or override with --handed"
+        )
+    return next(iter(said), None)
+
+
 def _provenance(items, model: str, fit, **extra) -> dict:
     return {
         "scenarios": [str(p.scenario.path) for p, _ in items],
@@ -215,13 +231,16 @@ def learn_profile(
     supervision: SupervisionSettings | None = None,
     settings: LearnSettings | None = None,
     travel: TravelFitSettings | None = None,
+    handed: bool | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> Learned:
     """Learn one profile of kind ``model`` (:data:`hfnav.planner.profile.KINDS`) from demonstrations.
 
     ``items`` pairs each problem with its demonstrations: several scenarios, goals and directions
     for the direction-aware kinds (``cells`` needs them all on one grid), one problem for
-    ``cells-axis`` (eq. 2 learned for one goal, as in the paper).
+    ``cells-axis`` (eq. 2 learned for one goal, as in the paper). ``handed`` overrides what the
+    scenarios' ``[learn] handed`` declare of the preference (:func:`declared_hand`); it applies
+    to the direction-aware kinds.
     """
     if model not in KINDS:
         raise ValueError(f"model must be one of {KINDS}, got {model!r}")
@@ -261,15 +280,20 @@ def learn_profile(
                        np.zeros(0), np.zeros(0, int))  # fmt: skip
     scenes = [TravelScene(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups]
     travel = travel or TravelFitSettings()
+    hand = declared_hand(items) if handed is None else handed
     try:
         fit = (fit_travel_model if model == "features" else fit_travel_cells)(
-            scenes, settings=travel, progress=progress
+            scenes, settings=travel, handed=hand, progress=progress
         )
     except LearningError as exc:
         names = ", ".join(str(p.scenario.path) for p, _ in items)
         raise LearningError(f"{names}: {exc}") from None
     data = fit.profile.to_arrays()
-    extra = {"fit_settings": asdict(travel), "supervision": asdict(supervision or default_supervision(model))}
+    extra = {
+        "fit_settings": asdict(travel),
+        "supervision": asdict(supervision or default_supervision(model)),
+        "handed": hand,
+    }
     profile = Profile(model, data=data, provenance=_provenance(items, model, fit, **extra), **common)
     k = len(fit.supervised_cells[0])
     return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, fit.converged, fit.stop_reason, fit.curve,

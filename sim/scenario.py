@@ -144,9 +144,19 @@ class Demo:
 
 @dataclass(frozen=True)
 class LearnSpec:
+    """``[learn]``: how to learn from the scenario's demonstrations.
+
+    ``handed`` is what the user or clinician says of the preference the demonstrations show:
+    ``true`` if it keeps a hand whichever way the chair travels ("keep right": on the way back,
+    the other side of the corridor), ``false`` if it keeps a side of the place ("a wide berth
+    of the table", "follow the wall I am beside": on the way back, the same obstacles and walls,
+    on the other hand), absent if not said (the fit decides; one drive cannot tell the two).
+    """
+
     method: str = "adjoint"
     supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
     settings: LearnSettings = field(default_factory=LearnSettings)
+    handed: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -307,6 +317,7 @@ def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
         lt.string("method", choices=("adjoint", "paper")) or "adjoint",
         read_table(SupervisionSettings, lt.table("supervision")),
         read_table(LearnSettings, lt.table("optimizer")),
+        lt.boolean("handed"),
     )
     lt.done()
     scenario = Scenario(

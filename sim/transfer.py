@@ -126,7 +126,7 @@ def _case_problem(case: Case, tmp: Path):
 
 def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
     """Everything learned once on the pair's training scenario: method -> (profile or IRL model, seconds)."""
-    from hfnav.sim.learning import learn_profile, load_demos
+    from hfnav.sim.learning import declared_hand, learn_profile, load_demos
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
@@ -150,7 +150,7 @@ def _learn(pair: Pair, methods, travel: TravelFitSettings, supervision) -> dict:
         elif method == "maxent_irl":
             t0 = time.perf_counter()
             scenes = [(train.cspace.occupied, train.goal, train.resolution_m, [d.xy_cell for d in demos])]
-            irl = fit_maxent_irl(scenes, spec=travel.spec)
+            irl = fit_maxent_irl(scenes, spec=travel.spec, handed=declared_hand([(train, demos)]))
             learned[method] = (irl.model, time.perf_counter() - t0)
     return learned
 
@@ -420,7 +420,7 @@ def fit_change_under_noise(
     ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``). The noiseless fit is taken from
     ``profiles`` (:func:`gate_profiles`) where it holds the scene."""
     from hfnav.planner.travel_fit import TravelScene, fit_travel_model
-    from hfnav.sim.learning import load_demos, supervision_for
+    from hfnav.sim.learning import declared_hand, load_demos, supervision_for
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
@@ -429,7 +429,9 @@ def fit_change_under_noise(
         if scenes is not None and pair.train.stem not in scenes:
             continue
         problem = build_problem(load_scenario(pair.train))
-        sup = supervision_for(problem, load_demos(problem), supervision or default_supervision("features"))
+        demos = load_demos(problem)
+        sup = supervision_for(problem, demos, supervision or default_supervision("features"))
+        hand = declared_hand([(problem, demos)])
         weights = []
         if profiles and pair.train.stem in profiles:
             d = profiles[pair.train.stem].data
@@ -441,7 +443,7 @@ def fit_change_under_noise(
             scene = TravelScene(
                 problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
             )
-            m = fit_travel_model([scene], settings=travel).profile
+            m = fit_travel_model([scene], settings=travel, handed=hand).profile
             weights.append(np.concatenate([m.fwd, m.lat, m.chiral]))
         scale = float(np.max(np.abs(weights[0]))) or 1.0
         out[pair.train.stem] = float(max(np.max(np.abs(w - weights[0])) for w in weights[1:]) / scale)

@@ -37,6 +37,13 @@ def add_learning_options(p) -> None:
         help="cells-axis only: exact adjoint + L-BFGS, or the paper's Algorithm 1",
     )
     p.add_argument("--supervision", choices=("tube", "nodes"), help="tube, or the paper's path nodes only")
+    p.add_argument(
+        "--handed",
+        choices=("yes", "no"),
+        help="cells and features: whether the preference keeps a hand whichever way the chair travels "
+        "('keep right': yes) or a side of the place ('a wide berth', 'follow the wall I am beside': no); "
+        "overrides the scenarios' [learn] handed",
+    )
     p.add_argument("--max-evaluations", type=positive_int, metavar="N", help="objective-evaluation budget")
     p.add_argument("--max-seconds", type=positive_float, metavar="S", help="wall-time budget of learning, seconds")
     p.add_argument(
@@ -89,11 +96,18 @@ def training_demos(problem: PlanningProblem, args) -> list[Demonstration]:
     return demos
 
 
+def check_learning_options(args) -> None:
+    """Refuse options that do not apply to ``--model``, before anything is loaded or built."""
+    if args.method and args.model != "cells-axis":
+        raise InputError(f"--method {args.method} applies to --model cells-axis only")
+    if args.handed and args.model not in ("cells", "features"):
+        raise InputError(f"--handed applies to --model cells and features only, not {args.model}")
+
+
 def _overrides(args, problem: PlanningProblem) -> dict:
     """Keyword arguments of :func:`learn_profile` from the command line and the first scenario."""
     spec = problem.scenario.learn
-    if args.method and args.model != "cells-axis":
-        raise InputError(f"--method {args.method} applies to --model cells-axis only")
+    check_learning_options(args)
     method = args.method or spec.method
     base = spec.supervision if args.model == "cells-axis" else default_supervision(args.model)
     sup = replace(base, mode=args.supervision) if args.supervision else None
@@ -111,6 +125,7 @@ def _overrides(args, problem: PlanningProblem) -> dict:
         "method": method,
         "supervision": sup or (spec.supervision if args.model == "cells-axis" else None),
         "settings": settings,
+        "handed": {"yes": True, "no": False}.get(args.handed),
     }
     if args.model in ("features", "cells"):
         # The direction-aware fits have their own optimiser settings; the budgets apply to them.
@@ -150,12 +165,12 @@ def summary(learned: Learned) -> dict:
         "mean_angle_rad": learned.mean_angle_rad,
         "supervised_cells": int(len(learned.supervised_cells)),
         "stop_reason": learned.stop_reason,
+        "handed": learned.profile.provenance.get("handed"),
     }
 
 
 def main(args) -> int:
-    if args.method and args.model != "cells-axis":
-        raise InputError(f"--method {args.method} applies to --model cells-axis only")
+    check_learning_options(args)
     scenarios = [load_scenario(p) for p in args.scenarios]
     inputs = [p for sc in scenarios for p in (sc.path, *(d.file for d in sc.demos))]
     with OutputSet(force=args.force, inputs=inputs) as outputs:

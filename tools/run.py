@@ -32,7 +32,13 @@ from hfnav.tools.common import (
     remove_empty_dirs,
     seed,
 )
-from hfnav.tools.learn import add_learning_options, learn_with_progress, summary, training_demos
+from hfnav.tools.learn import (
+    add_learning_options,
+    check_learning_options,
+    learn_with_progress,
+    summary,
+    training_demos,
+)
 from hfnav.tools.output import OutputSet, write_json
 
 GRID_LAYERS = ("occupancy", "cspace")  # the measured grid and its C-space, written as ROS maps
@@ -76,6 +82,7 @@ def _main(args) -> int:
     from hfnav.sim.rerun_log import RunLog
     from hfnav.tools.figures import fields_figure, learning_figure
 
+    check_learning_options(args)
     scenario = load_scenario(args.scenario)
     out_dir = check_writable_dir(args.out)
     name = scenario.name

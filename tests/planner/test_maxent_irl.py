@@ -66,6 +66,21 @@ def test_fitted_path_ends_in_the_goal():
     assert goal[end[1], end[0]]
 
 
+def test_a_preference_declared_not_handed_gets_no_handed_cost():
+    """With the direction-aware features, a declared-not-handed fit holds the odd (signed lateral)
+    weights at zero, leaving a cost of even features only; an undeclared fit uses them."""
+    from hfnav.planner.travel import TravelSpec
+
+    rng = np.random.default_rng(11)
+    occ, goal = _corridor(11, 24, rng)
+    demo = np.array([[2.0, 5.0], [12.0, 9.0], [21.0, 5.0]])
+    spec = TravelSpec()
+    free = fit_maxent_irl([(occ, goal, 0.1, [demo])], spec=spec, max_evaluations=10, handed=False).model.theta
+    said = fit_maxent_irl([(occ, goal, 0.1, [demo])], spec=spec, max_evaluations=10).model.theta
+    assert np.array_equal(free[spec.n_even :], np.zeros(spec.n_odd)) and np.abs(free[: spec.n_even]).max() > 0
+    assert np.abs(said[spec.n_even :]).max() > 0
+
+
 @pytest.mark.parametrize("case", range(8))
 def test_the_loss_is_the_policys_probability_of_the_demonstrated_moves(case):
     """The negative log-likelihood is minus the log of the product of the policy's probabilities

@@ -26,6 +26,12 @@ def _profiles(rng, grid):
     fp = GridFingerprint.of(grid)
     return [
         Profile("cells", fp, TravelCells(model, rng.normal(size=(2, *grid.shape))).to_arrays(), {"note": "c"}),
+        Profile(
+            "cells",
+            fp,
+            TravelCells(model, rng.normal(size=(2, *grid.shape)), rng.normal(size=(2, *grid.shape))).to_arrays(),
+            {"note": "not handed"},
+        ),
         Profile("features", fp, model.to_arrays(), {"note": "f"}),
         Profile("cells-axis", fp, {"params": rng.normal(size=(3, *grid.shape))}, {"note": "a"}),
         Profile("features-axis", fp, FeatureModel(rng.normal(size=(3, fs.n_features)), fs).to_arrays(), {}),
@@ -47,7 +53,7 @@ def test_a_per_cell_profile_refuses_another_grid_naming_the_difference(tmp_path,
     grid = _grid(rng)
     goal = np.zeros(grid.shape, bool)
     goal[6, 3] = True
-    for prof in _profiles(rng, grid)[::2]:  # the per-cell kinds
+    for prof in (p for p in _profiles(rng, grid) if p.kind.startswith("cells")):  # the per-cell kinds
         other = [
             (OccupancyGrid(np.zeros((13, 17), bool), 0.1, (1.0, -2.0)), "13x17"),
             (OccupancyGrid(grid.occupied, 0.2, (1.0, -2.0)), "0.2 m cells"),
@@ -99,6 +105,24 @@ def test_malformed_profiles_are_refused_with_one_message(tmp_path, change, needl
     path = _npz(tmp_path, **{**HEADER, **change})
     if needle is None:
         assert load_profile(path).kind == "cells-axis"
+        return
+    with pytest.raises(ProfileError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        load_profile(path)
+
+
+@pytest.mark.parametrize(
+    ("place", "needle"),
+    [
+        (np.zeros((2, 4, 5)), None),
+        (np.zeros((2, 4, 6)), "'data_place_xy' has shape (2, 4, 6), expected (2, 4, 5)"),
+        (np.full((2, 4, 5), 1e7), "'data_place_xy' holds values beyond 1e6"),
+    ],
+)
+def test_a_per_cell_place_vector_is_checked_against_the_grid(tmp_path, place, needle):
+    path = _npz(tmp_path, **{**HEADER, "kind": np.array("cells"), "data_residual": np.zeros((2, 4, 5)),
+                             "data_place_xy": place})  # fmt: skip
+    if needle is None:
+        assert load_profile(path).data["place_xy"].shape == (2, 4, 5)
         return
     with pytest.raises(ProfileError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         load_profile(path)

@@ -87,8 +87,9 @@ def test_vector_jacobian_product_matches_finite_differences(rng):
         np.testing.assert_allclose(got[k], fd, rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.parametrize("handed", (None, True, False))
 @pytest.mark.parametrize("case", range(3))
-def test_the_adjoint_gradient_through_both_models_is_exact(case):
+def test_the_adjoint_gradient_through_both_models_is_exact(case, handed):
     rng = np.random.default_rng([20261213, case])
     occ, goal = _room(rng)
     demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
@@ -98,8 +99,8 @@ def test_the_adjoint_gradient_through_both_models_is_exact(case):
     scene = TravelScene(occ, goal, 0.1, sup)
     settings = TravelFitSettings(l2=1e-3, chiral_l2=1e-2, cell_l2=1e-2, smooth=1e-2)
     for objective in (
-        model_objective([scene, scene], spec=TravelSpec(), settings=settings),
-        cells_objective([scene], settings=settings),
+        model_objective([scene, scene], spec=TravelSpec(), settings=settings, handed=handed),
+        cells_objective([scene], settings=settings, handed=handed),
     ):
         theta = rng.normal(scale=0.3, size=objective.n_params)
         _, grad, _ = objective.value_and_grad(theta)
@@ -179,6 +180,73 @@ def test_a_per_cell_drift_reverses_with_the_goal(rng):
         path = extract_path(field, start).xy_cell
         middle = path[(path[:, 0] > 10) & (path[:, 0] < 30)]
         assert len(middle) and np.isin(np.round(middle[:, 1]).astype(int), right_rows).all()
+
+
+def test_a_place_vector_pulls_to_the_same_side_both_ways(rng):
+    """A preference declared not handed: the place vector's world drift is the same for a goal
+    and for the reversed frame, where the residual's lateral drift turns with the frame."""
+    occ, goal = _room(rng)
+    spec = TravelSpec()
+    zero = TravelModel(np.zeros(spec.n_even), np.zeros(spec.n_odd), np.zeros(spec.n_even), spec)
+    d = travel_frame(occ, goal)
+    moving = np.abs(d).sum(axis=0) > 0
+    place = TravelCells(zero, np.zeros((2, *occ.shape)), rng.normal(scale=0.7, size=(2, *occ.shape)))
+    there, back = place.params(occ, 0.1, goal, d), place.params(occ, 0.1, goal, -d)
+    np.testing.assert_allclose(there[:, moving], back[:, moving], rtol=1e-12, atol=1e-14)
+    lateral = np.zeros((2, *occ.shape))
+    lateral[1] = rng.normal(scale=0.7, size=occ.shape)
+    hand = TravelCells(zero, lateral)
+    there, back = hand.params(occ, 0.1, goal, d), hand.params(occ, 0.1, goal, -d)
+    np.testing.assert_allclose(there[1:, moving], -back[1:, moving], rtol=1e-12, atol=1e-14)  # the other side
+    assert np.abs(there[1:, moving]).max() > 0.1
+    for params in (place.params(occ, 0.1, goal), TravelCells(zero, lateral, place.place_xy).params(occ, 0.1, goal)):
+        assert validity(solve_field(occ, goal, params)).valid_fraction == 1.0
+
+
+@pytest.mark.parametrize("handed", (None, True, False))
+def test_a_fit_scores_the_profile_it_returns(handed):
+    """The objective's loss at theta is the loss of the profile it returns, applied as a run
+    applies it: the fit and the deployed field use the same frame and signs."""
+    from hfnav.planner.travel_fit import _Scene
+
+    rng = np.random.default_rng([2026, 12, 24])
+    occ, goal = _room(rng)
+    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(), allow_blocked=True)
+    scene = TravelScene(occ, goal, 0.1, sup)
+    settings = TravelFitSettings(l2=0.0, chiral_l2=0.0, cell_l2=0.0, smooth=0.0)
+    prepared = _Scene(scene, settings)
+    for objective in (
+        model_objective([scene], spec=settings.spec, settings=settings, handed=handed),
+        cells_objective([scene], settings=settings, handed=handed),
+    ):
+        theta = rng.normal(scale=0.4, size=objective.n_params)
+        loss = objective.value_and_grad(theta)[0]
+        params = objective.profile(theta).params(occ, 0.1, goal)
+        deployed = prepared.objective.evaluate(params.reshape(3, -1)[:, prepared.objective.cells].ravel())[0]
+        assert deployed / prepared.weight == pytest.approx(loss, rel=1e-12)
+
+
+def test_a_preference_declared_not_handed_has_no_handed_part(rng):
+    occ, goal = _room(rng)
+    demo = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    sup = supervision_from_demos([demo], occ, goal, SupervisionSettings(), allow_blocked=True)
+    scene = TravelScene(occ, goal, 0.1, sup)
+    spec = TravelSpec()
+    few = LearnSettings(threshold=0.0, max_evaluations=15, stall_window=25, stall_rtol=1e-4)
+    settings = TravelFitSettings(learn=few, cells_learn=few)
+    free = fit_travel_model([scene], settings=settings, handed=False).profile
+    assert np.array_equal(free.chiral, np.zeros(spec.n_even)) and np.abs(free.lat).max() > 0
+    told = fit_travel_model([scene], settings=settings, handed=True).profile
+    unsaid = fit_travel_model([scene], settings=settings).profile
+    assert np.abs(told.chiral).max() > 0 and not np.array_equal(told.chiral, unsaid.chiral)  # penalised as l2
+    n_free = model_objective([scene], spec=spec, settings=settings, handed=False).n_params
+    assert n_free == spec.n_even + spec.n_odd
+    cells = cells_objective([scene], settings=settings, handed=False)
+    assert cells.n_params == n_free + 3 * int((~occ).sum())
+    prof = cells.profile(rng.normal(size=cells.n_params))
+    assert prof.place_xy.shape == (2, *occ.shape) and np.array_equal(prof.residual[1], np.zeros(occ.shape))
+    assert np.array_equal(prof.place_xy[:, occ], np.zeros((2, int(occ.sum()))))
 
 
 def test_travel_frame_points_toward_the_goal():

@@ -14,7 +14,7 @@ from hfnav.sim.demo_csv import read_demo_csv
 from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
-from hfnav.sim.transform import Rotation, dump_toml, rotate_map
+from hfnav.sim.transform import Rotation, dump_toml, rotate_map, rotate_scenario
 from tests.conftest import ROOT, SCENARIOS
 
 
@@ -93,6 +93,13 @@ def test_the_command_rotates_a_scene_its_task_and_its_demonstration(tmp_path):
     before = out.read_text()
     again = _transform("office_b.toml", 45, out)
     assert again.returncode == 2 and "--force" in again.stderr and out.read_text() == before
+
+
+def test_a_rotation_keeps_what_the_user_said_of_the_preference():
+    raw = tomllib.loads((SCENARIOS / "office_b.toml").read_text())
+    raw.setdefault("learn", {})["handed"] = False
+    new, _ = rotate_scenario(raw, Rotation(math.radians(30.0)), name="x", source=SCENARIOS / "office_b.toml")
+    assert new["learn"]["handed"] is False and tomllib.loads(dump_toml(new))["learn"]["handed"] is False
 
 
 def test_a_scene_on_a_real_map_rotates_with_its_map(tmp_path):

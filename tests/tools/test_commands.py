@@ -209,6 +209,36 @@ def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
         assert prof.kind == model and len(prof.provenance["demonstrations"]) == 2
 
 
+def test_the_declared_hand_reaches_the_profile(tmp_path):
+    """[learn] handed in the scenarios, --handed over them, and a disagreement refused in one line."""
+    from hfnav.planner.profile import load_profile
+
+    there, back = _tiny_pair(tmp_path)
+    there.write_text(there.read_text() + "\n[learn]\nhanded = false\n")
+    out = tmp_path / "p.npz"
+    for model, extra, want in (("features", (), False), ("cells", (), False), ("features", ("--handed", "yes"), True)):
+        proc = hfnav("learn", there, back, "--model", model, *extra, "--out", out, "--force", "--max-evaluations",
+                     "5", "--json")  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout)["handed"] is want
+        prof = load_profile(out)
+        assert prof.provenance["handed"] is want
+        chiral = prof.data["model_chiral" if model == "cells" else "chiral"]
+        assert bool(np.abs(chiral).max() > 0) is want  # declared not handed: no handed part at all
+        assert ("place_xy" in prof.data) is (model == "cells" and not want)
+    back.write_text(back.read_text() + "\n[learn]\nhanded = true\n")
+    out.unlink()
+    assert_bad_input(hfnav("learn", there, back, "--model", "features", "--out", out), "there.toml", "back.toml",
+                     "handed")  # fmt: skip
+    assert not out.exists()
+    proc = hfnav("learn", there, back, "--model", "features", "--handed", "no", "--out", out, "--max-evaluations", "3")
+    assert proc.returncode == 0, proc.stderr
+    assert_bad_input(hfnav("learn", there, "--model", "cells-axis", "--handed", "no", "--out", tmp_path / "a.npz"),
+                     "--handed applies to --model cells and features only")  # fmt: skip
+    there.write_text(there.read_text().replace("handed = false", "handed = 1"))
+    assert_bad_input(hfnav("learn", there, "--out", tmp_path / "b.npz"), "there.toml", "learn.handed", "true or false")
+
+
 def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
     """--max-evaluations stops the direction-aware fits too (they have their own optimiser
     settings), and the axis-bound baseline, which has no such budget, refuses it."""

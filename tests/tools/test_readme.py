@@ -65,3 +65,33 @@ def test_ci_runs_every_command_after_the_ones_whose_files_it_reads():
     assert sorted(flat) == sorted(commands)
     for chain in ci.chains(commands):
         assert [commands.index(c) for c in chain] == sorted(commands.index(c) for c in chain)
+
+
+def test_the_declared_hands_experiment_applies_to_the_shipped_scenarios(tmp_path):
+    """The README's "Declared by the user" experiment is reproducible: its patch applies to the
+    scenarios as shipped and declares each preference's hand, and nothing else."""
+    import shutil
+    import subprocess
+
+    from hfnav.sim.scenario import load_scenario
+
+    shutil.copytree(ROOT / "scenarios", tmp_path / "scenarios")
+    patch = ROOT / "docs" / "experiments" / "declared_hands.patch"
+    numstat = subprocess.run(["git", "apply", "--numstat", str(patch)], cwd=tmp_path, capture_output=True, text=True)
+    assert numstat.returncode == 0 and all(ln.split()[1] == "0" for ln in numstat.stdout.splitlines())  # adds only
+    proc = subprocess.run(["git", "apply", str(patch)], cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    patched = {p.stem: p.read_text() for p in (tmp_path / "scenarios").rglob("*.toml")}
+    for stem, text in patched.items():  # what it adds is the [learn] table's declaration and its comment
+        shipped = next((ROOT / "scenarios").rglob(f"{stem}.toml")).read_text()
+        added = [ln for ln in text.splitlines() if ln not in shipped.splitlines()]
+        assert all(ln.startswith(("[learn]", "# What the user says", "handed = ")) or not ln for ln in added), stem
+    said = {}
+    for path in sorted((tmp_path / "scenarios").rglob("*.toml")):
+        if path.parent.name == "transfer":
+            continue
+        said[path.stem] = load_scenario(path).learn.handed
+    declared = {k: v for k, v in said.items() if v is not None}
+    assert len(declared) == 24
+    assert all(v is k.startswith(("office", "ward_keep")) for k, v in declared.items())
+    assert all(k.startswith(("office", "lounge", "gallery", "ward_")) for k in declared)
