@@ -408,6 +408,66 @@ CASES = [
         ["another occupancy"],
     ),
     ("profile is a FIFO", with_profile(lambda t: t / "fifo"), ["FIFO"]),
+    (
+        "place vector of another shape",
+        with_profile(
+            lambda t: _profile_npz(
+                t,
+                "pv.npz",
+                kind=np.array("cells"),
+                data_residual=np.zeros((2, 6, 10)),
+                data_place_xy=np.zeros((2, 6, 11)),
+            )
+        ),  # fmt: skip
+        ["data_place_xy", "(2, 6, 11)"],
+    ),
+    (
+        "place vector of 1e300",
+        with_profile(
+            lambda t: _profile_npz(
+                t,
+                "pw.npz",
+                kind=np.array("cells"),
+                data_residual=np.zeros((2, 6, 10)),
+                data_place_xy=np.full((2, 6, 10), 1e300),
+            )
+        ),  # fmt: skip
+        ["data_place_xy", "1e6"],
+    ),
+    # -- the declared hand -------------------------------------------------------------------
+    ("handed not a bool", learn_with(GRID + '[learn]\nhanded = "no"\n'), ["learn.handed", "true or false"]),
+    (
+        "--handed with an axis kind",
+        lambda t: [
+            "learn",
+            t / "tiny.toml",
+            "--model",
+            "features-axis",
+            "--handed",
+            "no",
+            "--out",
+            t / "out" / "p.npz",
+        ],
+        ["--handed applies"],
+    ),
+    (
+        "--handed maybe",
+        lambda t: ["learn", t / "tiny.toml", "--handed", "maybe", "--out", t / "out" / "p.npz"],
+        ["--handed"],
+    ),
+    (
+        "hands that disagree",
+        lambda t: [
+            "learn",
+            scenario(t, GRID + '[[demos]]\nfile = "demo.csv"\n[learn]\nhanded = false\n', "a.toml"),
+            scenario(t, GRID + '[[demos]]\nfile = "demo.csv"\n[learn]\nhanded = true\n', "b.toml"),
+            "--model",
+            "features",
+            "--out",
+            t / "out" / "p.npz",
+        ],  # fmt: skip
+        ["a.toml", "b.toml", "handed"],
+    ),
     # -- command-line numbers and choices ----------------------------------------------------
     (
         "SOR relaxation 5",
