@@ -363,16 +363,16 @@ def _features_profile(problem, demos, travel, supervision):
     return learn_profile([(problem, demos)], "features", travel=travel, supervision=supervision).profile
 
 
-def gate_profiles(travel: TravelFitSettings, supervision=None) -> dict:
-    """``{scene: features profile}`` learned with these settings on each scene of
-    ``OWN_DEMO_SCENES`` from its own demonstration: the fits every gate shares (the preferences'
+def gate_profiles(travel: TravelFitSettings, supervision=None, *, scenes: tuple[str, ...] = OWN_DEMO_SCENES) -> dict:
+    """``{scene: features profile}`` learned with these settings on each of ``scenes`` (default
+    ``OWN_DEMO_SCENES``) from its own demonstration: the fits every gate shares (the preferences'
     training scenes are among them)."""
     from hfnav.sim.learning import load_demos
     from hfnav.sim.planning import build_problem
     from hfnav.sim.scenario import load_scenario
 
     out = {}
-    for name in OWN_DEMO_SCENES:
+    for name in scenes:
         problem = build_problem(load_scenario(PAIRS.parent.parent / f"{name}.toml"))
         out[name] = _features_profile(problem, load_demos(problem), travel, supervision)
     return out

@@ -1,5 +1,6 @@
 """The transfer evaluation's cases: every preference in every variant, validation apart from test."""
 
+import numpy as np
 import pytest
 
 from hfnav.sim.scenario import load_scenario
@@ -225,22 +226,24 @@ def test_the_features_fit_does_not_depend_on_rounding():
     from hfnav.sim.planning import build_problem
     from hfnav.sim.transfer import fit_change_under_noise
 
-    change = fit_change_under_noise(TravelFitSettings(), scenes=(PAIRS["keep_right"].train.stem,))
-    assert list(change) == [PAIRS["keep_right"].train.stem] and change["office"] <= 1e-4
-    # The gates pass the noiseless fit in, learned as `hfnav learn` learns it: the same answer.
-    shared = transfer.gate_profiles(TravelFitSettings())
-    assert fit_change_under_noise(TravelFitSettings(), scenes=("office",), profiles=shared) == change
+    name = PAIRS["keep_right"].train.stem
+    # The gates' noiseless fit, learned as `hfnav learn` learns it, is the fit of the same targets.
+    shared = transfer.gate_profiles(TravelFitSettings(), scenes=(name,))
     problem = build_problem(load_scenario(PAIRS["keep_right"].train))
     sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
     scene = TravelScene(problem.cspace.occupied, problem.goal, problem.resolution_m, sup)
-    assert fit_travel_model([scene], settings=TravelFitSettings()).stop_reason == "stalled"  # converged, not cut off
+    fit = fit_travel_model([scene], settings=TravelFitSettings())
+    assert fit.stop_reason == "stalled"  # converged, not cut off
+    d = shared[name].data
+    for key in ("fwd", "lat", "chiral"):
+        np.testing.assert_array_equal(d[key], getattr(fit.profile, key))
+    change = fit_change_under_noise(TravelFitSettings(), scenes=(name,), profiles=shared)
+    assert list(change) == [name] and change[name] <= 1e-4
 
 
 def test_the_gates_stop_at_the_first_that_fails_and_say_which(monkeypatch):
     """passes_gates asks its measures in order (own demonstrations, rounding, random pairs), stops
     at the first that fails, and records the measures and the failure in the row, once."""
-    import numpy as np
-
     from hfnav.sim import transfer
 
     calls = []
@@ -292,8 +295,6 @@ def test_the_shipped_features_setting_passes_the_no_regression_gate():
 
 
 def test_the_gates_answer_once_per_setting_across_sweeps(monkeypatch):
-    import numpy as np
-
     from hfnav.sim import transfer
 
     calls = []
