@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from hfnav.planner.grid import in_bounds, segment_cells, xy_cell_to_ij
@@ -28,6 +29,7 @@ __all__ = [
     "SupervisionSettings",
     "densify",
     "first_crossing",
+    "right_side_share",
     "supervision_from_demos",
     "with_background",
 ]
@@ -248,3 +250,52 @@ def with_background(sup: Supervision, cells: np.ndarray, direction: np.ndarray, 
         np.concatenate([sup.weight, np.full(len(add_cells), float(weight))])[order],
         np.concatenate([sup.on_path, np.zeros(len(add_cells), bool)])[order],
     )
+
+
+def right_side_share(blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: float, step_cell: float = 0.5) -> float:
+    """The hand of a path: the share of its length along which the nearest obstacle is on its right.
+
+    1 for a drive with the wall on its right all the way (keeping right in a corridor, a wall
+    followed on the right), 0 for one with every nearest obstacle on its left. Only the stretches
+    within ``near_cell`` of an obstacle count; NaN if none is. The share is the same for the path
+    rotated with its grid, and ``1 - share`` for the path driven back or mirrored (up to ties
+    between equally near obstacle cells). It tells a handed drive from its mirror image, which the
+    frame-of-travel model's ``chiral`` weights learn (:mod:`hfnav.planner.travel`).
+
+    Parameters
+    ----------
+    blocked : ndarray of bool, shape (rows, cols)
+        Obstacle cells; off the grid counts as blocked.
+    xy_cell : ndarray, shape (n, 2)
+        The path in continuous cell coordinates (``x`` along columns, ``y`` along rows).
+    near_cell : float
+        Distance (cells, from the path to the nearest obstacle cell's centre) within which a
+        stretch counts.
+    step_cell : float
+        Resampling step along the path, cells.
+    """
+    xy = np.asarray(xy_cell, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
+        raise ValueError(f"xy_cell must be a finite (n, 2) array, got shape {xy.shape}")
+    if not (near_cell > 0 and step_cell > 0):
+        raise ValueError(f"near_cell and step_cell must be > 0, got {near_cell} and {step_cell}")
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    if len(xy) < 2 or s[-1] <= 0:
+        return float("nan")
+    # Samples spaced evenly from both ends, so that the path driven back is sampled at the same points.
+    at = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_cell)), 2) + 1)
+    p = np.column_stack([np.interp(at, s, xy[:, 0]), np.interp(at, s, xy[:, 1])])
+    tangent = np.gradient(p, axis=0)
+    padded = np.pad(np.asarray(blocked, bool), 1, constant_values=True)
+    edge = padded & ndimage.binary_dilation(~padded)  # the obstacle cells a free point can be nearest to
+    if not edge.any():
+        return float("nan")
+    rc = np.argwhere(edge) - 1.0
+    dist, k = cKDTree(rc[:, ::-1]).query(p, distance_upper_bound=near_cell)
+    counted = np.isfinite(dist)
+    to_obstacle = rc[np.minimum(k, len(rc) - 1), ::-1] - p
+    cross = tangent[:, 0] * to_obstacle[:, 1] - tangent[:, 1] * to_obstacle[:, 0]
+    counted &= cross != 0
+    if not counted.any():
+        return float("nan")
+    return float(np.mean(cross[counted] < 0))

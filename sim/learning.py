@@ -17,7 +17,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hfnav.planner.demos import DemoError, Supervision, SupervisionSettings, first_crossing, supervision_from_demos
+from hfnav.planner.demos import (
+    DemoError,
+    Supervision,
+    SupervisionSettings,
+    first_crossing,
+    right_side_share,
+    supervision_from_demos,
+)
 from hfnav.planner.learn import LearningError, LearnResult, LearnSettings, learn
 from hfnav.planner.paper_baseline import learn_paper
 from hfnav.planner.profile import KINDS, GridFingerprint, Profile
@@ -39,6 +46,8 @@ __all__ = [
     "check_reaches_goal",
     "declared_hand",
     "default_supervision",
+    "demo_hand",
+    "disagreeing_hands",
     "learn_cells",
     "learn_profile",
     "load_demos",
@@ -175,6 +184,27 @@ def declared_hand(items: list[tuple[PlanningProblem, list[Demonstration]]]) -> b
             "preference: learn them apart, or override with --handed"
         )
     return next(iter(said), None)
+
+
+HAND_NEAR_M = 1.5  # a drive's hand counts the stretches this near an obstacle
+
+
+def demo_hand(problem: PlanningProblem, xy_m: np.ndarray) -> float:
+    """A drive's hand: the share (0 to 1) of its way (``xy_m``, (n, 2) world metres) along which
+    the nearest obstacle of the problem's grid is on its right, over the stretches within
+    ``HAND_NEAR_M`` of one (:func:`hfnav.planner.demos.right_side_share`); NaN if none is."""
+    grid = problem.grid
+    near = HAND_NEAR_M / grid.resolution_m
+    return right_side_share(grid.occupied, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), near_cell=near)
+
+
+def disagreeing_hands(hands: list[tuple[str, float]], *, margin: float = 0.25) -> tuple[str, str] | None:
+    """Two drives (labels) of ``hands`` (``(label, demo_hand)`` pairs) of opposite hands: one with
+    its nearest obstacle on the right for at least ``1 - margin`` of its way, the other for at
+    most ``margin``; None if there are not."""
+    right = [k for k, v in hands if v >= 1.0 - margin]
+    left = [k for k, v in hands if v <= margin]
+    return (right[0], left[0]) if right and left else None
 
 
 def _provenance(items, model: str, fit, **extra) -> dict:

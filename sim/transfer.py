@@ -166,16 +166,19 @@ def evaluate_pair(
     drives: dict | None = None,
 ) -> list[dict]:
     """Rows of ``{pair, variant, split, method, reached_goal, collisions, hausdorff_to_heldout_m,
-    min_clearance_m, demo_min_clearance_m, learn_seconds, valid_fraction}`` for the pair's cases.
+    min_clearance_m, demo_min_clearance_m, learn_seconds, valid_fraction, heldout_right_share,
+    train_right_share}`` for the pair's cases. The two shares are the held-out and the (first)
+    training drive's hands (:func:`hfnav.sim.learning.demo_hand`).
 
     ``drives``, if given, receives per ``(variant, method)`` the case's problem, the held-out
     demonstration (n, 2) and the driven path (m, 2), for figures.
     """
     from hfnav.sim.episode import run_episode
-    from hfnav.sim.learning import load_demos
+    from hfnav.sim.learning import demo_hand, load_demos
 
     learned = _learn(pair, methods, travel or TravelFitSettings(), supervision)
     train = learned["_train"][0]
+    train_hand = demo_hand(train, load_demos(train, pair.train_role)[0].xy_m)
     train_grid = GridFingerprint.of(train.cspace)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -189,6 +192,7 @@ def evaluate_pair(
             rec = held[0].recording
             demo_xy, start_yaw = rec.xy_m, float(rec.yaw_rad[0])
             demo_clearance = footprint_clearance_m(b, rec.xy_m, rec.yaw_rad)
+            hands = {"heldout_right_share": _rounded(demo_hand(b, rec.xy_m)), "train_right_share": _rounded(train_hand)}
             generic = solve_field(b.cspace.occupied, b.goal)
             direction = travel_frame(b.cspace.occupied, b.goal)
             same_map = train_grid.difference(GridFingerprint.of(b.cspace)) is None
@@ -223,6 +227,7 @@ def evaluate_pair(
                     "demo_min_clearance_m": round(demo_clearance, 4),
                     "learn_seconds": None if learn_s is None else round(learn_s, 3),
                     "valid_fraction": None if method == "maxent_irl" else validity(field).valid_fraction,
+                    **hands,
                 }
                 rows.append(row)
                 if drives is not None:
@@ -232,6 +237,10 @@ def evaluate_pair(
                     f"collisions {ep.collisions}  Hausdorff {row['hausdorff_to_heldout_m']}  clearance {row['min_clearance_m']}"
                 )
     return rows
+
+
+def _rounded(share: float) -> float | None:
+    return None if np.isnan(share) else round(share, 3)
 
 
 def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), drives: dict | None = None) -> list[dict]:

@@ -255,6 +255,16 @@ def _shipped_score(sel: dict) -> str:
     return f"the shipped setting {row['mean_ratio']:.3f}"
 
 
+def _hands(row: dict) -> str:
+    """A case's held-out and training drives' hands as a table cell, blank where a drive has none."""
+
+    def share(key):
+        v = row.get(key)
+        return "-" if v is None else f"{v:.2f}"
+
+    return "" if "heldout_right_share" not in row else f"{share('heldout_right_share')} ({share('train_right_share')})"
+
+
 def transfer_markdown(result: dict) -> list[str]:
     """Tables of the transfer cases (test split only), the validation cases and the safety runs."""
     lines = []
@@ -274,14 +284,16 @@ def transfer_markdown(result: dict) -> list[str]:
             "",
             f"**{title}** (Hausdorff distance in metres of the driven path to the held-out demonstration; "
             "the mean deviation, the mean distance from the driven path to the demonstration, as the ratio of "
-            "the new model's to the generic field's)",
+            "the new model's to the generic field's; a drive's hand, the share of its way with the nearest obstacle "
+            "on its right)",
             "",
         ]
         lines += [
             "| pair | variant | " + " | ".join(methods)
-            + " | transfer / generic | mean deviation transfer / generic | transfer clearance (demo) m |"
+            + " | transfer / generic | mean deviation transfer / generic | transfer clearance (demo) m"
+            + " | hand of the held-out drive (training drive) |"
         ]  # fmt: skip
-        lines += ["|---|---|" + "---:|" * (len(methods) + 3)]
+        lines += ["|---|---|" + "---:|" * (len(methods) + 4)]
         for (pair, variant), rs in cases.items():
             g = next(r for r in rs if r["method"] == "generic")
             t = next((r for r in rs if r["method"] == "transfer"), None)
@@ -293,7 +305,7 @@ def transfer_markdown(result: dict) -> list[str]:
             lines.append(
                 f"| {pair} | {variant} | "
                 + " | ".join(_cell(rs, m) for m in methods)
-                + f" | {ratio} | {mean_ratio} | {clear} |"
+                + f" | {ratio} | {mean_ratio} | {clear} | {_hands(g)} |"
             )
     for sel in result.get("transfer_selection") or []:
         named = (("spec", "feature bases"), ("pull", "supervision tube"))

@@ -7,6 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from hfnav.planner.profile import KINDS, save_profile
 from hfnav.planner.travel_fit import TravelFitSettings
 from hfnav.sim.learning import (
@@ -14,6 +16,8 @@ from hfnav.sim.learning import (
     Learned,
     check_reaches_goal,
     default_supervision,
+    demo_hand,
+    disagreeing_hands,
     learn_profile,
     load_demos,
 )
@@ -155,7 +159,10 @@ def learn_with_progress(items: list[tuple[PlanningProblem, list[Demonstration]]]
         bar.done()
 
 
-def summary(learned: Learned) -> dict:
+def summary(learned: Learned, items: list[tuple[PlanningProblem, list[Demonstration]]]) -> dict:
+    """What ``hfnav learn`` reports: how the fit went, and each demonstration's hand (the share of
+    its way with the nearest obstacle on its right, :func:`demo_hand`; None near no obstacle)."""
+    hands = [(d.label, demo_hand(p, d.xy_m)) for p, demos in items for d in demos]
     return {
         "model": learned.profile.kind,
         "evaluations": learned.evaluations,
@@ -166,7 +173,24 @@ def summary(learned: Learned) -> dict:
         "supervised_cells": int(len(learned.supervised_cells)),
         "stop_reason": learned.stop_reason,
         "handed": learned.profile.provenance.get("handed"),
+        "hands": [{"demo": k, "right_share": None if np.isnan(v) else round(v, 3)} for k, v in hands],
     }
+
+
+def warn_of_opposite_hands(info: dict, model: str) -> None:
+    """Warn on standard error when a direction-aware profile that declares no hand is learned
+    from drives of opposite hands: the fit cannot be both, so it averages them."""
+    hands = [(h["demo"], h["right_share"]) for h in info["hands"] if h["right_share"] is not None]
+    pair = disagreeing_hands(hands)
+    if model not in ("cells", "features") or info["handed"] is not None or pair is None:
+        return
+    share = dict(hands)
+    print(
+        f"hfnav: warning: {pair[0]} keeps its nearest obstacle on its right for {share[pair[0]]:.0%} of the way, "
+        f"{pair[1]} for {share[pair[1]]:.0%}: the profile cannot keep both hands; if the preference is a side "
+        "of the place (a wall followed, a berth given), say so with --handed no or [learn] handed = false",
+        file=sys.stderr,
+    )
 
 
 def main(args) -> int:
@@ -182,7 +206,7 @@ def main(args) -> int:
             items.append((problem, training_demos(problem, args)))
         learned = learn_with_progress(items, args)
         save_profile(out, learned.profile)
-        info = summary(learned)
+        info = summary(learned, items)
         if rrd is not None:
             from hfnav.sim.rerun_log import RunLog
 
@@ -194,6 +218,7 @@ def main(args) -> int:
                 log.log_learning(name, learned, problem.cspace)
                 log.send_blueprint([], learning=[name])
     names = ", ".join(sc.name for sc in scenarios)
+    warn_of_opposite_hands(info, args.model)
     if args.json:
         print(json.dumps({"scenarios": [sc.name for sc in scenarios], "profile": str(args.out), **info}))
         return 0
@@ -204,4 +229,8 @@ def main(args) -> int:
         f"  error {info['final_error']:.3g} ({info['stop_reason']}), mean angle error {info['mean_angle_rad']:.4f} rad"
     )
     print(f"  over {info['supervised_cells']} supervised cells; profile: {args.out}")
+    shares = ", ".join(
+        f"{h['demo']} {'-' if h['right_share'] is None else format(h['right_share'], '.0%')}" for h in info["hands"]
+    )
+    print(f"  nearest obstacle on the right for: {shares} of the way")
     return 0

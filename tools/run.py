@@ -38,6 +38,7 @@ from hfnav.tools.learn import (
     learn_with_progress,
     summary,
     training_demos,
+    warn_of_opposite_hands,
 )
 from hfnav.tools.output import OutputSet, write_json
 
@@ -103,7 +104,7 @@ def _main(args) -> int:
         rng = np.random.default_rng(args.seed)
         generic = solve_field(problem.cspace.occupied, problem.goal)
         fields = {"generic": generic}
-        learned, demos, profile = None, [], None
+        learned, demos, profile, learn_info = None, [], None, None
         if args.profile:
             profile = load_profile(args.profile)
             # Score against the scenario's demonstrations; a held-out one where there is no other.
@@ -111,6 +112,8 @@ def _main(args) -> int:
         elif learns:
             demos = training_demos(problem, args)
             learned = learn_with_progress([(problem, demos)], args)
+            learn_info = summary(learned, [(problem, demos)])
+            warn_of_opposite_hands(learn_info, args.model)
             profile = learned.profile
         if profile is not None:
             params = problem.profile_params(profile, source=str(args.profile or scenario.path))
@@ -168,7 +171,7 @@ def _main(args) -> int:
                 "inflation_m": problem.inflation_m,
                 "valid_fraction": {label: validity(f).valid_fraction for label, f in fields.items()},
             },
-            "learn": summary(learned) if learned is not None else None,
+            "learn": learn_info,
             "profile": {"file": str(args.profile), "kind": profile.kind} if args.profile else None,
             "episodes": [{**ep.metrics(), "realtime_factor": round(ep.realtime_factor, 2)} for ep in episodes],
             "outputs": {key: str(path) for key, path in paths.items()},

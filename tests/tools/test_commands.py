@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,7 +88,8 @@ def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
     def row(method, d, reached=True):
         return {"pair": "p", "variant": "reverse", "split": "test", "method": method, "reached_goal": reached,
                 "collisions": 0, "hausdorff_to_heldout_m": d, "mean_deviation_m": None if d is None else d / 4,
-                "min_clearance_m": 0.2, "demo_min_clearance_m": 0.1}  # fmt: skip
+                "min_clearance_m": 0.2, "demo_min_clearance_m": 0.1, "heldout_right_share": 0.84,
+                "train_right_share": None}  # fmt: skip
 
     rows = [
         row("generic", 0.5),
@@ -97,11 +99,12 @@ def test_the_transfer_table_marks_a_drive_that_failed_or_never_moved():
     ]
     table = [line for line in bench.transfer_markdown({"transfer": rows}) if line.startswith("| p |")]
     assert table == [
-        "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.50 | 0.20 (0.10) |"
+        "| p | reverse | 0.500 | 0.250 |  |  |  | 0.400 (failed) | did not move (failed) | 0.50 | 0.50 | 0.20 (0.10) "
+        "| 0.84 (-) |"
     ]
     still = [row("generic", 0.5), row("transfer", None, False)]  # no ratio for a drive that never moved
     table = [line for line in bench.transfer_markdown({"transfer": still}) if line.startswith("| p |")]
-    assert table == ["| p | reverse | 0.500 | did not move (failed) |  |  |  |  |  |  |  | 0.20 (0.10) |"]
+    assert table == ["| p | reverse | 0.500 | did not move (failed) |  |  |  |  |  |  |  | 0.20 (0.10) | 0.84 (-) |"]
 
 
 def test_bench_tables_say_which_setting_validation_chose_and_whether_it_ships():
@@ -207,6 +210,33 @@ def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
 
         prof = load_profile(out)
         assert prof.kind == model and len(prof.provenance["demonstrations"]) == 2
+
+
+@pytest.mark.slow
+def test_learn_reports_each_drive_s_hand_and_warns_when_two_are_opposite(tmp_path):
+    """The gallery's wall followed on the right, and its return drive (the same walls, on the left)
+    taken as a second training drive: learn says each drive's hand, and warns that one profile
+    cannot keep both unless the preference's hand is declared."""
+    back = tmp_path / "back.toml"
+    back.write_text(
+        (SCENARIOS / "gallery_return.toml").read_text()
+        .replace('from = "gallery.toml"', f'from = "{SCENARIOS / "gallery.toml"}"')
+        .replace('file = "demos/', f'file = "{SCENARIOS / "demos"}/')
+        .replace('role = "heldout"', 'role = "train"')
+    )  # fmt: skip
+    out = tmp_path / "p.npz"
+    args = ("learn", SCENARIOS / "gallery.toml", back, "--model", "features", "--max-evaluations", "3", "--out", out)
+    proc = hfnav(*args, "--json")
+    assert proc.returncode == 0, proc.stderr
+    hands = {Path(h["demo"]).name: h["right_share"] for h in json.loads(proc.stdout)["hands"]}
+    assert hands["gallery_wall_follow.csv"] >= 0.95 and hands["gallery_return_wall_follow.csv"] <= 0.05
+    warning = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "gallery_wall_follow.csv" in warning[0] and "--handed no" in warning[0]
+    proc = hfnav(*args, "--force", "--handed", "no")  # declared: nothing to warn of
+    assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
+    assert "nearest obstacle on the right for: " in proc.stdout and "gallery_return_wall_follow.csv 0%" in proc.stdout
+    one = hfnav("learn", SCENARIOS / "gallery.toml", "--max-evaluations", "3", "--out", tmp_path / "c.npz")
+    assert one.returncode == 0 and "warning" not in one.stderr, one.stderr
 
 
 def test_the_declared_hand_reaches_the_profile(tmp_path):
