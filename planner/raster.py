@@ -205,6 +205,9 @@ class ObstacleGeometry:
         return distance
 
 
+_PAIRS_PER_CHUNK = 1 << 20  # (bin, rectangle) pairs measured at once when the bins are built
+
+
 def rectangle_clearance(
     center_xy_m: np.ndarray,
     half_size_xy_m: np.ndarray,
@@ -242,17 +245,26 @@ def rectangle_clearance(
     hi = (centres + extent).max(axis=0) + cap + b
     nx, ny = (np.ceil((hi - lo) / b).astype(int) + 1).tolist()
     reach = cap + b / math.sqrt(2.0) + 1e-9
+    j0, i0 = np.floor((centres - extent - reach - lo) / b).astype(np.int64).T
+    j1, i1 = (np.floor((centres + extent + reach - lo) / b).astype(np.int64) + 1).T
+    width, count = j1 - j0, (j1 - j0) * (i1 - i0)
     pairs_bin, pairs_rect = [], []
-    for k in range(len(centres)):
-        j0, i0 = np.floor((centres[k] - extent[k] - reach - lo) / b).astype(int)
-        j1, i1 = np.floor((centres[k] + extent[k] + reach - lo) / b).astype(int) + 1
-        jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
-        dx = lo[0] + (jj + 0.5) * b - centres[k, 0]
-        dy = lo[1] + (ii + 0.5) * b - centres[k, 1]
-        d = _offset_distance(dx, dy, cos[k], sin[k], halves[k, 0], halves[k, 1])
-        near = d <= reach
+    # Every (bin, rectangle) pair of each rectangle's bounding bins, in chunks of rectangles to
+    # bound the memory, rectangles in order (the bins list them in that order).
+    cum = np.cumsum(count)
+    ends = np.searchsorted(cum, np.arange(_PAIRS_PER_CHUNK, cum[-1], _PAIRS_PER_CHUNK)) + 1
+    edges = np.unique(np.concatenate([[0], np.minimum(ends, len(count)), [len(count)]]))
+    for lo_k, hi_k in zip(edges[:-1], edges[1:], strict=True):
+        ks = np.arange(lo_k, hi_k)
+        rect = np.repeat(ks, count[ks])
+        local = np.arange(len(rect)) - np.repeat(np.cumsum(count[ks]) - count[ks], count[ks])
+        jj = j0[rect] + local % width[rect]
+        ii = i0[rect] + local // width[rect]
+        dx = lo[0] + (jj + 0.5) * b - centres[rect, 0]
+        dy = lo[1] + (ii + 0.5) * b - centres[rect, 1]
+        near = _offset_distance(dx, dy, cos[rect], sin[rect], halves[rect, 0], halves[rect, 1]) <= reach
         pairs_bin.append(ii[near] * nx + jj[near])
-        pairs_rect.append(np.full(int(near.sum()), k))
+        pairs_rect.append(rect[near])
     bins, rects = np.concatenate(pairs_bin), np.concatenate(pairs_rect)
     order = np.argsort(bins, kind="stable")
     bins, rects = bins[order], rects[order]
@@ -264,18 +276,32 @@ def rectangle_clearance(
         out = np.full(len(pts), cap)
         ij = np.floor((pts - lo) / b).astype(np.int64)
         inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-        flat = ij[inside, 1] * nx + ij[inside, 0]
+        asked = np.flatnonzero(inside)
+        flat = ij[asked, 1] * nx + ij[asked, 0]
         n = counts[flat]
-        if len(n) == 0 or n.max() == 0:
+        listed = n > 0
+        asked, flat, n = asked[listed], flat[listed], n[listed]
+        if len(asked) == 0:
             return out
-        slot = np.arange(n.max())[None, :]
-        valid = slot < n[:, None]
-        k = rects[np.where(valid, starts[flat][:, None] + slot, 0)]
-        p = pts[inside]
-        dx = p[:, None, 0] - centres[k, 0]
-        dy = p[:, None, 1] - centres[k, 1]
-        d = _offset_distance(dx, dy, cos[k], sin[k], halves[k, 0], halves[k, 1])
-        out[inside] = np.minimum(np.where(valid, d, np.inf).min(axis=1), cap)
+        widest, total = int(n.max()), int(n.sum())
+        p = pts[asked]
+        if len(asked) * widest <= 2 * total:
+            # Bins of about equal lists: a (point, slot) table, the short lists padded.
+            slot = np.arange(widest)[None, :]
+            valid = slot < n[:, None]
+            k = rects[np.where(valid, starts[flat][:, None] + slot, 0)]
+            d = _offset_distance(p[:, None, 0] - centres[k, 0], p[:, None, 1] - centres[k, 1], cos[k], sin[k],
+                                 halves[k, 0], halves[k, 1])  # fmt: skip
+            out[asked] = np.minimum(np.where(valid, d, np.inf).min(axis=1), cap)
+            return out
+        # Else each point against exactly the rectangles its bin lists: a row per (point, rectangle).
+        first = np.cumsum(n) - n
+        k = rects[np.repeat(starts[flat], n) + np.arange(total) - np.repeat(first, n)]
+        p = np.repeat(p, n, axis=0)
+        d = _offset_distance(
+            p[:, 0] - centres[k, 0], p[:, 1] - centres[k, 1], cos[k], sin[k], halves[k, 0], halves[k, 1]
+        )
+        out[asked] = np.minimum(np.minimum.reduceat(d, first), cap)
         return out
 
     return clearance

@@ -10,7 +10,9 @@ a SLAM map of thousands of wall pieces, is joined into static triangle-mesh bodi
 compound shape keeps only 16 children and a multibody 128 links), so the broadphase sees one
 body, with Bullet's BVH over its triangles, instead of thousands. The scene collides with the
 chair and with rays, never with the floor or itself, so pieces resting on the floor cost nothing
-per step. URDF models stay bodies of their own.
+per step. The meshes are loaded from OBJ files in a temporary folder of the process, removed at
+exit: PyBullet never frees a mesh handed to it as vertices, but reuses a file it has read. URDF
+models stay bodies of their own.
 
 Occupancy. ``[grid] occupancy = "conservative"`` (the default for scenes with a map) marks a
 cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`),
@@ -30,9 +32,14 @@ out so it never shows up in the grid. A ROS map's unknown cells are carried into
 
 from __future__ import annotations
 
+import atexit
+import hashlib
 import math
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -65,6 +72,30 @@ _FACES = np.array(
     [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
      (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
 )  # fmt: skip
+
+
+_MESH_DIR: list[Path] = []  # this process's mesh files, made on first use, removed at exit
+
+
+def _mesh_file(vertices: np.ndarray, indices: np.ndarray) -> str:
+    """A Wavefront OBJ file of the mesh, named by its content, in a temporary folder of this process.
+
+    PyBullet keeps every mesh it is handed as vertices for the life of the process, even after
+    its client disconnects (about 15 MB per 4096 boxes, for every World built), while a mesh file
+    it has read once is reused from its cache. So each joined body is loaded from a file.
+    """
+    if not _MESH_DIR:
+        _MESH_DIR.append(Path(tempfile.mkdtemp(prefix="hfnav-meshes-")))
+        atexit.register(shutil.rmtree, _MESH_DIR[0], ignore_errors=True)
+    key = hashlib.sha1(np.ascontiguousarray(vertices, "<f8").tobytes() + np.ascontiguousarray(indices, "<i8").tobytes())
+    path = _MESH_DIR[0] / f"{key.hexdigest()}.obj"
+    if not path.exists():
+        fd, part = tempfile.mkstemp(dir=_MESH_DIR[0], suffix=".part")
+        with os.fdopen(fd, "w") as f:
+            np.savetxt(f, vertices, fmt="v %.17g %.17g %.17g")  # exact: 17 digits round-trip a double
+            np.savetxt(f, np.asarray(indices).reshape(-1, 3) + 1, fmt="f %d %d %d")
+        os.replace(part, path)
+    return str(path)
 
 
 def _box_mesh(boxes: list[SceneBox]) -> tuple[np.ndarray, np.ndarray]:
@@ -190,8 +221,7 @@ class World:
                 shape = {"shapeType": pb.GEOM_BOX, "halfExtents": list(box.half_size_m)}
                 pose = (list(box.center_m), pb.getQuaternionFromEuler([0, 0, box.yaw_rad]))
             else:
-                vertices, indices = _box_mesh(chunk)
-                shape = {"shapeType": pb.GEOM_MESH, "vertices": vertices.tolist(), "indices": indices.tolist()}
+                shape = {"shapeType": pb.GEOM_MESH, "fileName": _mesh_file(*_box_mesh(chunk))}
                 pose = ([0, 0, 0], [0, 0, 0, 1])
             col = pb.createCollisionShape(
                 **shape, flags=pb.GEOM_FORCE_CONCAVE_TRIMESH if n > 1 else 0, physicsClientId=self.client

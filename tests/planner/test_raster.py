@@ -199,6 +199,21 @@ def test_rectangle_clearance_is_the_exact_distance_to_the_nearest_rectangle(rng,
     assert near > 500 and inside > 100  # points near and inside rectangles were tried
 
 
+def test_rectangle_clearance_builds_its_bins_in_chunks_to_the_same_answer(rng, monkeypatch):
+    """The bins are built a bounded number of (bin, rectangle) pairs at a time; chunks of a few
+    pairs (a rectangle's pairs split across chunks, chunks of one rectangle) change nothing."""
+    from hfnav.planner import raster
+
+    centres, halves = rng.uniform(0.0, 4.0, (40, 2)), rng.uniform(0.005, 0.8, (40, 2))
+    yaws = rng.uniform(-np.pi, np.pi, 40)
+    points = rng.uniform(-1.0, 5.0, (2000, 2))
+    whole = rectangle_clearance(centres, halves, yaws, saturate_m=0.1)(points)
+    for pairs in (1, 7, 100):
+        monkeypatch.setattr(raster, "_PAIRS_PER_CHUNK", pairs)
+        np.testing.assert_array_equal(rectangle_clearance(centres, halves, yaws, saturate_m=0.1)(points), whole)
+    assert (whole < 0.1).sum() > 100
+
+
 def test_rectangle_clearance_edge_cases():
     none = rectangle_clearance(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), saturate_m=0.1)
     np.testing.assert_array_equal(none(np.zeros((3, 2))), [0.1, 0.1, 0.1])

@@ -176,6 +176,29 @@ def test_static_pieces_are_joined_into_few_bodies_that_still_collide(tmp_path, r
         assert world.contacts(chair.body)
 
 
+def _peak_resident_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3  # kB on Linux
+
+
+def test_building_a_joined_world_again_holds_no_more_memory(tmp_path, rng):
+    """PyBullet keeps a mesh handed to it as vertices after its client disconnects (about 15 MB
+    per 4096 boxes, each time a World is built); the joined bodies are read from mesh files,
+    which it caches, so building the same scene again costs nothing more."""
+    occ = np.zeros((200, 200), bool)
+    occ[2:-2:2, 2:-2:2] = rng.random((98, 98)) < 0.6
+    sc = _map_scenario(tmp_path, OccupancyGrid(occ, 0.05, (0.0, 0.0)))
+    for _ in range(2):
+        with World(sc) as world:
+            assert len(world.static_bodies) == 2
+    before = _peak_resident_mb()
+    for _ in range(4):
+        with World(sc):
+            pass
+    assert _peak_resident_mb() - before < 8.0  # the vertices' way: about 4 x 15 MB
+
+
 def test_unknown_cells_are_blocked_for_planning_but_are_not_walls(tmp_path):
     from PIL import Image
 
