@@ -265,7 +265,7 @@ def right_side_share(blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: flo
     Parameters
     ----------
     blocked : ndarray of bool, shape (rows, cols)
-        Obstacle cells; off the grid counts as blocked.
+        Obstacle cells; the ring of cells just off the grid counts as blocked.
     xy_cell : ndarray, shape (n, 2)
         The path in continuous cell coordinates (``x`` along columns, ``y`` along rows).
     near_cell : float

@@ -48,6 +48,7 @@ __all__ = [
     "default_supervision",
     "demo_hand",
     "disagreeing_hands",
+    "recorded_hand",
     "learn_cells",
     "learn_profile",
     "load_demos",
@@ -198,12 +199,19 @@ def demo_hand(problem: PlanningProblem, xy_m: np.ndarray) -> float:
     return right_side_share(grid.occupied, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), near_cell=near)
 
 
-def disagreeing_hands(hands: list[tuple[str, float]], *, margin: float = 0.25) -> tuple[str, str] | None:
-    """Two drives (labels) of ``hands`` (``(label, demo_hand)`` pairs) of opposite hands: one with
-    its nearest obstacle on the right for at least ``1 - margin`` of its way, the other for at
-    most ``margin``; None if there are not."""
-    right = [k for k, v in hands if v >= 1.0 - margin]
-    left = [k for k, v in hands if v <= margin]
+def recorded_hand(share: float) -> float | None:
+    """A :func:`demo_hand` as reports record it: rounded to 0.001, None for NaN."""
+    return None if np.isnan(share) else round(float(share), 3)
+
+
+def disagreeing_hands(
+    hands: list[tuple[str, float]], *, margin: float = 0.25
+) -> tuple[tuple[str, float], tuple[str, float]] | None:
+    """Two drives of ``hands`` (``(label, demo_hand)`` pairs, returned as given) of opposite hands:
+    one with its nearest obstacle on the right for at least ``1 - margin`` of its way, the other
+    for at most ``margin``; None if there are not."""
+    right = [h for h in hands if h[1] >= 1.0 - margin]
+    left = [h for h in hands if h[1] <= margin]
     return (right[0], left[0]) if right and left else None
 
 

@@ -174,7 +174,7 @@ def evaluate_pair(
     demonstration (n, 2) and the driven path (m, 2), for figures.
     """
     from hfnav.sim.episode import run_episode
-    from hfnav.sim.learning import demo_hand, load_demos
+    from hfnav.sim.learning import demo_hand, load_demos, recorded_hand
 
     learned = _learn(pair, methods, travel or TravelFitSettings(), supervision)
     train = learned["_train"][0]
@@ -192,7 +192,10 @@ def evaluate_pair(
             rec = held[0].recording
             demo_xy, start_yaw = rec.xy_m, float(rec.yaw_rad[0])
             demo_clearance = footprint_clearance_m(b, rec.xy_m, rec.yaw_rad)
-            hands = {"heldout_right_share": _rounded(demo_hand(b, rec.xy_m)), "train_right_share": _rounded(train_hand)}
+            hands = {
+                "heldout_right_share": recorded_hand(demo_hand(b, rec.xy_m)),
+                "train_right_share": recorded_hand(train_hand),
+            }
             generic = solve_field(b.cspace.occupied, b.goal)
             direction = travel_frame(b.cspace.occupied, b.goal)
             same_map = train_grid.difference(GridFingerprint.of(b.cspace)) is None
@@ -237,10 +240,6 @@ def evaluate_pair(
                     f"collisions {ep.collisions}  Hausdorff {row['hausdorff_to_heldout_m']}  clearance {row['min_clearance_m']}"
                 )
     return rows
-
-
-def _rounded(share: float) -> float | None:
-    return None if np.isnan(share) else round(share, 3)
 
 
 def bench_transfer(quick: bool, say=print, *, splits=("test", "validation"), drives: dict | None = None) -> list[dict]:
@@ -422,12 +421,12 @@ def fit_change_under_noise(
     *,
     noise: float = 1e-12,
     scenes: tuple[str, ...] | None = None,
-    profiles: dict | None = None,
+    profiles: dict,
 ) -> dict[str, float]:
     """Per preference's training scene (or those of them named in ``scenes``): the largest change
     of a features fit's weight, over its largest weight, when its target directions carry
-    ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``). The noiseless fit is taken from
-    ``profiles`` (:func:`gate_profiles`) where it holds the scene."""
+    ``noise`` relative noise (one fit per seed of ``GATE_SEEDS``), against the noiseless fit in
+    ``profiles`` (:func:`gate_profiles`, which must hold the scene)."""
     from hfnav.planner.travel_fit import TravelScene, fit_travel_model
     from hfnav.sim.learning import declared_hand, load_demos, supervision_for
     from hfnav.sim.planning import build_problem
@@ -441,14 +440,11 @@ def fit_change_under_noise(
         demos = load_demos(problem)
         sup = supervision_for(problem, demos, supervision or default_supervision("features"))
         hand = declared_hand([(problem, demos)])
-        weights = []
-        if profiles and pair.train.stem in profiles:
-            d = profiles[pair.train.stem].data
-            weights.append(np.concatenate([d["fwd"], d["lat"], d["chiral"]]))
-        for seed in GATE_SEEDS if weights else (None, *GATE_SEEDS):
-            direction = sup.direction
-            if seed is not None:
-                direction = direction * (1.0 + noise * np.random.default_rng(seed).standard_normal(direction.shape))
+        d = profiles[pair.train.stem].data
+        weights = [np.concatenate([d["fwd"], d["lat"], d["chiral"]])]
+        for seed in GATE_SEEDS:
+            noisy = 1.0 + noise * np.random.default_rng(seed).standard_normal(sup.direction.shape)
+            direction = sup.direction * noisy
             scene = TravelScene(
                 problem.cspace.occupied, problem.goal, problem.resolution_m, replace(sup, direction=direction)
             )

@@ -11,8 +11,9 @@ compound shape keeps only 16 children and a multibody 128 links), so the broadph
 body, with Bullet's BVH over its triangles, instead of thousands. The scene collides with the
 chair and with rays, never with the floor or itself, so pieces resting on the floor cost nothing
 per step. The meshes are loaded from OBJ files in a temporary folder of the process, removed at
-exit: PyBullet never frees a mesh handed to it as vertices, but reuses a file it has read. URDF
-models stay bodies of their own.
+exit (and by the next process, if this one was killed): PyBullet never frees a mesh handed to it
+as vertices, but reuses a file it has read (in single precision: vertices move by up to about
+5e-6 m). URDF models stay bodies of their own.
 
 Occupancy. ``[grid] occupancy = "conservative"`` (the default for scenes with a map) marks a
 cell if any obstacle touches it: the boxes are rasterised exactly (:mod:`hfnav.planner.raster`),
@@ -75,24 +76,48 @@ _FACES = np.array(
 
 
 _MESH_DIR: list[Path] = []  # this process's mesh files, made on first use, removed at exit
+_MESH_PREFIX = "hfnav-meshes-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's
+        return True
+    return True
+
+
+def _mesh_dir() -> Path:
+    """This process's mesh folder, ``hfnav-meshes-<pid>-*`` in the temporary directory. Made on
+    first use, it first removes those of processes that have ended without removing their own (a
+    worker ended by SIGTERM runs no exit handler)."""
+    if not _MESH_DIR:
+        for old in Path(tempfile.gettempdir()).glob(f"{_MESH_PREFIX}*-*"):
+            pid = old.name[len(_MESH_PREFIX) :].split("-", 1)[0]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                shutil.rmtree(old, ignore_errors=True)
+        _MESH_DIR.append(Path(tempfile.mkdtemp(prefix=f"{_MESH_PREFIX}{os.getpid()}-")))
+        atexit.register(shutil.rmtree, _MESH_DIR[0], ignore_errors=True)
+    return _MESH_DIR[0]
 
 
 def _mesh_file(vertices: np.ndarray, indices: np.ndarray) -> str:
-    """A Wavefront OBJ file of the mesh, named by its content, in a temporary folder of this process.
+    """A Wavefront OBJ file of the mesh, named by its content, in this process's mesh folder.
 
     PyBullet keeps every mesh it is handed as vertices for the life of the process, even after
     its client disconnects (about 15 MB per 4096 boxes, for every World built), while a mesh file
-    it has read once is reused from its cache. So each joined body is loaded from a file.
+    it has read once is reused from its cache. So each joined body is loaded from a file. PyBullet
+    reads a file's vertices in single precision: they move by up to about 5e-6 m.
     """
-    if not _MESH_DIR:
-        _MESH_DIR.append(Path(tempfile.mkdtemp(prefix="hfnav-meshes-")))
-        atexit.register(shutil.rmtree, _MESH_DIR[0], ignore_errors=True)
+    folder = _mesh_dir()
     key = hashlib.sha1(np.ascontiguousarray(vertices, "<f8").tobytes() + np.ascontiguousarray(indices, "<i8").tobytes())
-    path = _MESH_DIR[0] / f"{key.hexdigest()}.obj"
+    path = folder / f"{key.hexdigest()}.obj"
     if not path.exists():
-        fd, part = tempfile.mkstemp(dir=_MESH_DIR[0], suffix=".part")
+        fd, part = tempfile.mkstemp(dir=folder, suffix=".part")
         with os.fdopen(fd, "w") as f:
-            np.savetxt(f, vertices, fmt="v %.17g %.17g %.17g")  # exact: 17 digits round-trip a double
+            np.savetxt(f, vertices, fmt="v %.17g %.17g %.17g")
             np.savetxt(f, np.asarray(indices).reshape(-1, 3) + 1, fmt="f %d %d %d")
         os.replace(part, path)
     return str(path)

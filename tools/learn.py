@@ -7,8 +7,6 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from hfnav.planner.profile import KINDS, save_profile
 from hfnav.planner.travel_fit import TravelFitSettings
 from hfnav.sim.learning import (
@@ -20,6 +18,7 @@ from hfnav.sim.learning import (
     disagreeing_hands,
     learn_profile,
     load_demos,
+    recorded_hand,
 )
 from hfnav.sim.planning import PlanningProblem, build_problem
 from hfnav.sim.scenario import load_scenario
@@ -173,7 +172,7 @@ def summary(learned: Learned, items: list[tuple[PlanningProblem, list[Demonstrat
         "supervised_cells": int(len(learned.supervised_cells)),
         "stop_reason": learned.stop_reason,
         "handed": learned.profile.provenance.get("handed"),
-        "hands": [{"demo": k, "right_share": None if np.isnan(v) else round(v, 3)} for k, v in hands],
+        "hands": [{"demo": k, "right_share": recorded_hand(v)} for k, v in hands],
     }
 
 
@@ -184,10 +183,10 @@ def warn_of_opposite_hands(info: dict, model: str) -> None:
     pair = disagreeing_hands(hands)
     if model not in ("cells", "features") or info["handed"] is not None or pair is None:
         return
-    share = dict(hands)
+    (right, r), (left, q) = pair
     print(
-        f"hfnav: warning: {pair[0]} keeps its nearest obstacle on its right for {share[pair[0]]:.0%} of the way, "
-        f"{pair[1]} for {share[pair[1]]:.0%}: the profile cannot keep both hands; if the preference is a side "
+        f"hfnav: warning: {right} keeps its nearest obstacle on its right for {r:.0%} of the way, "
+        f"{left} for {q:.0%}: the profile cannot keep both hands; if the preference is a side "
         "of the place (a wall followed, a berth given), say so with --handed no or [learn] handed = false",
         file=sys.stderr,
     )

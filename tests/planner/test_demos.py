@@ -25,9 +25,11 @@ def test_only_stretches_near_an_obstacle_count_and_a_path_near_none_has_no_hand(
     blocked = corridor(rows=30)
     far = np.column_stack([np.linspace(8, 31, 50), np.full(50, 14.5)])
     assert np.isnan(right_side_share(blocked, far, near_cell=4))
-    # Half the way by the south wall, half in the middle: only the first half counts.
-    bend = np.concatenate([np.column_stack([np.linspace(8, 20, 30), np.full(30, 2.5)]), [[31, 14.5]]])
+    # Eastward by the south wall (on the right), then 8.5 cells from the north wall (on the left,
+    # nearer than the south one but beyond near_cell): only the first part counts.
+    bend = np.concatenate([np.column_stack([np.linspace(8, 20, 30), np.full(30, 2.5)]), [[24, 20.5], [31, 20.5]]])
     assert right_side_share(blocked, bend, near_cell=4) == 1.0
+    assert right_side_share(blocked, bend, near_cell=9) < 0.8  # with the north wall counted
     assert np.isnan(right_side_share(blocked, bend[:1], near_cell=4))
 
 

@@ -39,7 +39,9 @@ def test_a_rotated_scenario_keeps_its_drive_s_hand(tmp_path):
 
 
 def test_opposite_hands_are_found_and_a_drive_near_nothing_is_not_counted():
-    assert disagreeing_hands([("a", 0.9), ("b", 0.1)]) == ("a", "b")
+    assert disagreeing_hands([("a", 0.9), ("b", 0.1)]) == (("a", 0.9), ("b", 0.1))
     assert disagreeing_hands([("a", 0.9), ("b", 0.3)]) is None
-    assert disagreeing_hands([("a", 0.3), ("b", 0.1), ("c", 0.75)]) == ("c", "b")
+    assert disagreeing_hands([("a", 0.3), ("b", 0.1), ("c", 0.75)]) == (("c", 0.75), ("b", 0.1))
     assert disagreeing_hands([("a", 1.0), ("b", np.nan)]) is None
+    # One file learned twice: the shares come with their drives, not looked up by label.
+    assert disagreeing_hands([("same.csv", 0.95), ("same.csv", 0.05)]) == (("same.csv", 0.95), ("same.csv", 0.05))

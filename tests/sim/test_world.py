@@ -1,4 +1,6 @@
+import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,10 +178,9 @@ def test_static_pieces_are_joined_into_few_bodies_that_still_collide(tmp_path, r
         assert world.contacts(chair.body)
 
 
-def _peak_resident_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3  # kB on Linux
+def _resident_mb() -> float:
+    with open("/proc/self/statm") as f:  # the process's resident memory now (Linux)
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
 def test_building_a_joined_world_again_holds_no_more_memory(tmp_path, rng):
@@ -189,14 +190,35 @@ def test_building_a_joined_world_again_holds_no_more_memory(tmp_path, rng):
     occ = np.zeros((200, 200), bool)
     occ[2:-2:2, 2:-2:2] = rng.random((98, 98)) < 0.6
     sc = _map_scenario(tmp_path, OccupancyGrid(occ, 0.05, (0.0, 0.0)))
-    for _ in range(2):
+    for _ in range(4):  # the allocator's pools fill over the first few
         with World(sc) as world:
             assert len(world.static_bodies) == 2
-    before = _peak_resident_mb()
-    for _ in range(4):
+    before = _resident_mb()
+    for _ in range(6):
         with World(sc):
             pass
-    assert _peak_resident_mb() - before < 8.0  # the vertices' way: about 4 x 15 MB
+    assert _resident_mb() - before < 20.0  # the vertices' way: about 6 x 17 MB
+
+
+def test_a_killed_process_s_mesh_folder_is_removed_by_the_next(tmp_path, monkeypatch):
+    """A worker ended by SIGTERM runs no exit handler; the next process to make its mesh folder
+    removes the folders of processes that have ended, and keeps those of live ones."""
+    import subprocess
+    import sys
+
+    from hfnav.sim import world as world_module
+
+    monkeypatch.setattr(world_module.tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(world_module, "_MESH_DIR", [])
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = tmp_path / f"hfnav-meshes-{int(ended.stdout)}-x1"
+    live = tmp_path / f"hfnav-meshes-{os.getppid()}-x2"
+    for folder in (dead, live):
+        folder.mkdir()
+        (folder / "m.obj").write_text("v 0 0 0\n")
+    path = Path(world_module._mesh_file(np.zeros((3, 3)), np.arange(3)))
+    assert not dead.exists() and live.exists()
+    assert path.parent.name.startswith(f"hfnav-meshes-{os.getpid()}-") and path.read_text().count("\n") == 4
 
 
 def test_unknown_cells_are_blocked_for_planning_but_are_not_walls(tmp_path):
