@@ -252,13 +252,16 @@ def with_background(sup: Supervision, cells: np.ndarray, direction: np.ndarray, 
     )
 
 
-def right_side_share(blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: float, step_cell: float = 0.5) -> float:
+def right_side_share(
+    blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: float, step_cell: float = 0.5, min_length_cell: float = 0.0
+) -> float:
     """The hand of a path: the share of its length along which the nearest obstacle is on its right.
 
     1 for a drive with the wall on its right all the way (keeping right in a corridor, a wall
     followed on the right), 0 for one with every nearest obstacle on its left. Only the stretches
-    within ``near_cell`` of an obstacle count; NaN if none is. The share is the same for the path
-    rotated with its grid, and ``1 - share`` for the path driven back or mirrored (up to ties
+    within ``near_cell`` of an obstacle count; NaN if they are shorter than ``min_length_cell``
+    together, or there are none. The share is the same for the path rotated with its grid, and
+    ``1 - share`` for the same path run backwards or mirrored (up to ties
     between equally near obstacle cells). It tells a handed drive from its mirror image, which the
     frame-of-travel model's ``chiral`` weights learn (:mod:`hfnav.planner.travel`).
 
@@ -273,6 +276,8 @@ def right_side_share(blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: flo
         stretch counts.
     step_cell : float
         Resampling step along the path, cells.
+    min_length_cell : float
+        The least length of counted stretches (cells) that gives a share.
     """
     xy = np.asarray(xy_cell, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
@@ -296,6 +301,6 @@ def right_side_share(blocked: np.ndarray, xy_cell: np.ndarray, *, near_cell: flo
     to_obstacle = rc[np.minimum(k, len(rc) - 1), ::-1] - p
     cross = tangent[:, 0] * to_obstacle[:, 1] - tangent[:, 1] * to_obstacle[:, 0]
     counted &= cross != 0
-    if not counted.any():
+    if not counted.any() or counted.sum() * (s[-1] / (len(at) - 1)) < min_length_cell:
         return float("nan")
     return float(np.mean(cross[counted] < 0))

@@ -187,16 +187,22 @@ def declared_hand(items: list[tuple[PlanningProblem, list[Demonstration]]]) -> b
     return next(iter(said), None)
 
 
-HAND_NEAR_M = 1.5  # a drive's hand counts the stretches this near an obstacle
+HAND_NEAR_M = 1.5  # a drive's hand counts the stretches this near an obstacle cell's centre
+HAND_MIN_M = 1.0  # and has none if they come to less than this
 
 
 def demo_hand(problem: PlanningProblem, xy_m: np.ndarray) -> float:
     """A drive's hand: the share (0 to 1) of its way (``xy_m``, (n, 2) world metres) along which
     the nearest obstacle of the problem's grid is on its right, over the stretches within
-    ``HAND_NEAR_M`` of one (:func:`hfnav.planner.demos.right_side_share`); NaN if none is."""
+    ``HAND_NEAR_M`` of one (:func:`hfnav.planner.demos.right_side_share`); NaN if those come to
+    less than ``HAND_MIN_M``."""
     grid = problem.grid
-    near = HAND_NEAR_M / grid.resolution_m
-    return right_side_share(grid.occupied, grid.xy_m_to_xy_cell(np.asarray(xy_m, float)), near_cell=near)
+    return right_side_share(
+        grid.occupied,
+        grid.xy_m_to_xy_cell(np.asarray(xy_m, float)),
+        near_cell=HAND_NEAR_M / grid.resolution_m,
+        min_length_cell=HAND_MIN_M / grid.resolution_m,
+    )
 
 
 def recorded_hand(share: float) -> float | None:

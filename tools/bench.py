@@ -284,8 +284,8 @@ def transfer_markdown(result: dict) -> list[str]:
             "",
             f"**{title}** (Hausdorff distance in metres of the driven path to the held-out demonstration; "
             "the mean deviation, the mean distance from the driven path to the demonstration, as the ratio of "
-            "the new model's to the generic field's; a drive's hand, the share of its way with the nearest obstacle "
-            "on its right)",
+            "the new model's to the generic field's; a drive's hand, the share of its way within 1.5 m of an obstacle "
+            "along which the nearest one is on its right: 1 always, 0 never)",
             "",
         ]
         lines += [

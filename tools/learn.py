@@ -177,17 +177,24 @@ def summary(learned: Learned, items: list[tuple[PlanningProblem, list[Demonstrat
 
 
 def warn_of_opposite_hands(info: dict, model: str) -> None:
-    """Warn on standard error when a direction-aware profile that declares no hand is learned
-    from drives of opposite hands: the fit cannot be both, so it averages them."""
+    """Warn on standard error when a direction-aware profile is learned from drives of opposite
+    hands, unless it is declared not handed (a mirror-equivariant model keeps either): a handed
+    fit cannot keep both, so it averages them."""
     hands = [(h["demo"], h["right_share"]) for h in info["hands"] if h["right_share"] is not None]
     pair = disagreeing_hands(hands)
-    if model not in ("cells", "features") or info["handed"] is not None or pair is None:
+    if model not in ("cells", "features") or info["handed"] is False or pair is None:
         return
     (right, r), (left, q) = pair
+    if info["handed"] is None:
+        advice = (
+            "if the preference is a side of the place (a wall followed, a berth given), say so with --handed no "
+            "or [learn] handed = false; if it is a hand (keep right), check the drive that reads the other way"
+        )
+    else:
+        advice = "it is declared handed: check the drive that reads the other way, or learn the two apart"
     print(
         f"hfnav: warning: {right} keeps its nearest obstacle on its right for {r:.0%} of the way, "
-        f"{left} for {q:.0%}: the profile cannot keep both hands; if the preference is a side "
-        "of the place (a wall followed, a berth given), say so with --handed no or [learn] handed = false",
+        f"{left} for {q:.0%}: one handed profile cannot keep both; {advice}",
         file=sys.stderr,
     )
 

@@ -31,6 +31,9 @@ def test_only_stretches_near_an_obstacle_count_and_a_path_near_none_has_no_hand(
     assert right_side_share(blocked, bend, near_cell=4) == 1.0
     assert right_side_share(blocked, bend, near_cell=9) < 0.8  # with the north wall counted
     assert np.isnan(right_side_share(blocked, bend[:1], near_cell=4))
+    # A hand needs enough of the way near an obstacle: the near stretch is about 13.5 cells long.
+    assert right_side_share(blocked, bend, near_cell=4, min_length_cell=11.0) == 1.0
+    assert np.isnan(right_side_share(blocked, bend, near_cell=4, min_length_cell=14.0))
 
 
 def _random_case(rng):

@@ -28,6 +28,13 @@ def test_keep_right_keeps_its_hand_both_ways_and_the_wall_followed_back_is_on_th
     assert _hand(SCENARIOS / "gallery_return.toml", "heldout") <= 0.05
 
 
+def test_a_drive_too_short_near_any_obstacle_has_no_hand():
+    problem = build_problem(load_scenario(SCENARIOS / "office.toml"))
+    drive = load_demos(problem, "train")[0].xy_m
+    assert np.isnan(demo_hand(problem, drive[:2]))  # a centimetre or so by the wall
+    assert demo_hand(problem, drive) >= 0.8
+
+
 def test_a_rotated_scenario_keeps_its_drive_s_hand(tmp_path):
     """Rotation keeps handedness (the issue's condition on the transform): the hand of a drive
     rotated with its scene, on the rotated scene's own ray-cast grid, is the same to a few percent."""

@@ -232,7 +232,9 @@ def test_learn_reports_each_drive_s_hand_and_warns_when_two_are_opposite(tmp_pat
     assert hands["gallery_wall_follow.csv"] >= 0.95 and hands["gallery_return_wall_follow.csv"] <= 0.05
     warning = [line for line in proc.stderr.splitlines() if "warning" in line]
     assert len(warning) == 1 and "gallery_wall_follow.csv" in warning[0] and "--handed no" in warning[0]
-    proc = hfnav(*args, "--force", "--handed", "no")  # declared: nothing to warn of
+    proc = hfnav(*args, "--force", "--handed", "yes")  # declared handed: the drives contradict it
+    assert proc.returncode == 0 and "declared handed: check the drive that reads the other way" in proc.stderr
+    proc = hfnav(*args, "--force", "--handed", "no")  # declared not handed: either hand is kept
     assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
     assert "nearest obstacle on the right for: " in proc.stdout and "gallery_return_wall_follow.csv 0%" in proc.stdout
     one = hfnav("learn", SCENARIOS / "gallery.toml", "--max-evaluations", "3", "--out", tmp_path / "c.npz")
