@@ -105,6 +105,8 @@ def load_demos(problem: PlanningProblem, role: str = "train") -> list[Demonstrat
             rec = read_demo_csv(d.file)
             xy_cell = grid.xy_m_to_xy_cell(rec.path_xy_m())
             label, yaw = str(d.file), float(rec.yaw_rad[0])
+            if len(xy_cell) < 2:
+                raise TaskError(f"{label}: the demonstration does not move (no two poses 1 cm apart)")
         crossing = first_crossing(xy_cell, grid.occupied)
         if crossing is not None:
             kind, ij = crossing

@@ -87,6 +87,11 @@ def _long_field_demo(tmp: Path) -> str:
     return scenario(tmp, GRID + '[[demos]]\nfile = "wide.csv"\n')
 
 
+def _still_demo(tmp: Path) -> str:
+    (tmp / "still.csv").write_text("# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,2.5,1.5,0\n")
+    return scenario(tmp, GRID + '[[demos]]\nfile = "still.csv"\n')
+
+
 def _setup(tmp: Path) -> dict:
     """The files the cases refer to; returns named paths."""
     (tmp / "tiny.toml").write_text(GRID)
@@ -605,6 +610,11 @@ CASES = [
         "image name with a line break",
         lambda t: ["field", _ros_map(t, 'image: "a\\nb.pgm"\nresolution: 0.1\norigin: [0, 0, 0]\n', "nl")],
         ["not found", "\\n"],
+    ),
+    (
+        "a demonstration that never moves",
+        lambda t: ["learn", _still_demo(t), "--out", t / "out" / "p.npz"],
+        ["still.csv", "does not move"],
     ),
     (
         "CSV field of 200 KB",
