@@ -87,6 +87,12 @@ def _long_field_demo(tmp: Path) -> str:
     return scenario(tmp, GRID + '[[demos]]\nfile = "wide.csv"\n')
 
 
+def _place_vector_profile(tmp: Path, place_xy: np.ndarray) -> Path:
+    """A per-cell profile of the tiny grid whose place vector is ``place_xy``."""
+    residual = np.zeros((2, 6, 10))
+    return _profile_npz(tmp, "pv.npz", kind=np.array("cells"), data_residual=residual, data_place_xy=place_xy)
+
+
 def _still_demo(tmp: Path) -> str:
     (tmp / "still.csv").write_text("# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,2.5,1.5,0\n")
     return scenario(tmp, GRID + '[[demos]]\nfile = "still.csv"\n')
@@ -415,28 +421,12 @@ CASES = [
     ("profile is a FIFO", with_profile(lambda t: t / "fifo"), ["FIFO"]),
     (
         "place vector of another shape",
-        with_profile(
-            lambda t: _profile_npz(
-                t,
-                "pv.npz",
-                kind=np.array("cells"),
-                data_residual=np.zeros((2, 6, 10)),
-                data_place_xy=np.zeros((2, 6, 11)),
-            )
-        ),  # fmt: skip
+        with_profile(lambda t: _place_vector_profile(t, np.zeros((2, 6, 11)))),
         ["data_place_xy", "(2, 6, 11)"],
     ),
     (
         "place vector of 1e300",
-        with_profile(
-            lambda t: _profile_npz(
-                t,
-                "pw.npz",
-                kind=np.array("cells"),
-                data_residual=np.zeros((2, 6, 10)),
-                data_place_xy=np.full((2, 6, 10), 1e300),
-            )
-        ),  # fmt: skip
+        with_profile(lambda t: _place_vector_profile(t, np.full((2, 6, 10), 1e300))),
         ["data_place_xy", "1e6"],
     ),
     # -- the declared hand -------------------------------------------------------------------
