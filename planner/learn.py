@@ -29,6 +29,7 @@ from hfnav.planner.demos import Supervision
 from hfnav.planner.field import assemble, check_problem, factorize_system, goal_connected, weight_derivatives, weights
 
 __all__ = [
+    "CONVERGED_REASONS",
     "FieldObjective",
     "Recorder",
     "LearnResult",
@@ -40,6 +41,8 @@ __all__ = [
 ]
 
 _TINY_U = 1e-250
+# The stop reasons of a fit that converged, as against one a budget cut off.
+CONVERGED_REASONS = ("threshold", "levelled_off")
 # Cells around a learning region held in its dense coupling: 6000 cells are 0.9 GB in three copies.
 REGION_MAX_COUPLED = 6000
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -281,10 +284,13 @@ class LearnResult:
     supervised_cells : ndarray of int, shape (k,)
         Flat indices of those cells.
     converged : bool
-        Stopped by the threshold or by the stall criterion (not by a budget).
+        Stopped by the threshold or because the loss levelled off (not by a budget).
     curve : dict of str -> ndarray
         ``evaluation``, ``error``, ``mean_angle_rad``, ``max_angle_rad``, ``seconds``.
     stop_reason : str
+        ``threshold`` (the loss fell below it), ``levelled_off`` (the best loss improved by less
+        than ``stall_rtol`` relative over the last ``stall_window`` evaluations: converged),
+        ``evaluations`` or ``seconds`` (a budget ran out), or L-BFGS's own message.
     """
 
     params: np.ndarray
@@ -338,7 +344,7 @@ class Recorder:
                 len(self.best_history) > w
                 and self.best_history[-w - 1] - self.best[0] < self.settings.stall_rtol * self.best[0]
             ):
-                self.reason = "stalled"
+                self.reason = "levelled_off"
                 raise _Stop
         if len(self.rows) >= self.settings.max_evaluations:
             self.reason = "evaluations"
@@ -379,7 +385,7 @@ class Recorder:
             seconds=time.perf_counter() - self.start,
             final_error=float(loss),
             reached_threshold=bool(loss < self.settings.threshold),
-            converged=self.reason in ("threshold", "stalled"),
+            converged=self.reason in CONVERGED_REASONS,
             angle_error_rad=ang,
             supervised_cells=supervised_cells,
             curve=self.curve(),

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from hfnav.planner.demos import Supervision, SupervisionSettings, with_background
-from hfnav.planner.learn import FieldObjective, LearningError, LearnSettings, Recorder
+from hfnav.planner.learn import CONVERGED_REASONS, FieldObjective, LearningError, LearnSettings, Recorder
 from hfnav.planner.travel import (
     TravelCells,
     TravelModel,
@@ -250,7 +250,7 @@ def _fit(objective: TravelObjective, settings: LearnSettings, progress) -> Trave
     loss, _, ang = recorder.best
     return TravelFit(
         profile, len(recorder.rows), recorder.curve()["seconds"][-1], float(loss), float(np.mean(ang)),
-        recorder.reason in ("threshold", "stalled"), recorder.reason, recorder.curve(), ang,
+        recorder.reason in CONVERGED_REASONS, recorder.reason, recorder.curve(), ang,
         objective.supervised_cells,
     )  # fmt: skip
 

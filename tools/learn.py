@@ -47,7 +47,13 @@ def add_learning_options(p) -> None:
         "('keep right': yes) or a side of the place ('a wide berth', 'follow the wall I am beside': no); "
         "overrides the scenarios' [learn] handed",
     )
-    p.add_argument("--max-evaluations", type=positive_int, metavar="N", help="objective-evaluation budget")
+    p.add_argument(
+        "--max-evaluations",
+        type=positive_int,
+        metavar="N",
+        help="objective-evaluation budget, for every kind (a scenario's [learn.optimizer] and [learn.supervision] "
+        "set cells-axis only: cells and features fit by their own settings, chosen on validation cases)",
+    )
     p.add_argument("--max-seconds", type=positive_float, metavar="S", help="wall-time budget of learning, seconds")
     p.add_argument(
         "--max-memory-gb", type=positive_float, metavar="G", help="memory a solve may use (default: what is available)"
@@ -232,7 +238,7 @@ def main(args) -> int:
         f"learned a '{args.model}' profile from {names}: {info['evaluations']} evaluations in {info['seconds']:.2f} s"
     )
     print(
-        f"  error {info['final_error']:.3g} ({info['stop_reason']}), mean angle error {info['mean_angle_rad']:.4f} rad"
+        f"  error {info['final_error']:.3g} ({info['stop_reason'].replace('_', ' ')}), mean angle error {info['mean_angle_rad']:.4f} rad"
     )
     print(f"  over {info['supervised_cells']} supervised cells; profile: {args.out}")
     shares = ", ".join(

@@ -233,7 +233,7 @@ def test_the_features_fit_does_not_depend_on_rounding():
     sup = supervision_for(problem, load_demos(problem), TRAVEL_SUPERVISION)
     scene = TravelScene(problem.cspace.occupied, problem.goal, problem.resolution_m, sup)
     fit = fit_travel_model([scene], settings=TravelFitSettings())
-    assert fit.stop_reason == "stalled"  # converged, not cut off
+    assert fit.stop_reason == "levelled_off" and fit.converged  # not cut off by a budget
     d = shared[name].data
     for key in ("fwd", "lat", "chiral"):
         np.testing.assert_array_equal(d[key], getattr(fit.profile, key))

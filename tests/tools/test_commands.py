@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hfnav.planner.grid import OccupancyGrid, save_ros_map
+from hfnav.planner.learn import CONVERGED_REASONS
 from hfnav.sim.assist import AssistSettings, build_assistant
 from hfnav.sim.planning import build_problem
 from hfnav.sim.scenario import load_scenario
@@ -281,10 +282,26 @@ def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
         assert proc.returncode == 0, proc.stderr
         info = json.loads(proc.stdout)
         assert info["evaluations"] <= 2 and info["stop_reason"] in ("evaluations", "threshold"), (model, info)
+        assert info["converged"] == (info["stop_reason"] == "threshold"), info
     out = tmp_path / "axis.npz"
     proc = hfnav("learn", there, "--model", "features-axis", "--max-seconds", "5", "--out", out)
     assert_bad_input(proc, "--max-evaluations and --max-seconds do not apply")
     assert not out.exists()
+
+
+def test_the_scenario_s_optimizer_table_sets_the_paper_learner_only(tmp_path):
+    """[learn.optimizer] binds cells-axis; the direction-aware fits keep their own settings and
+    run to convergence, and say so: converged exactly when the stop reason is a converged one."""
+    there, _ = _tiny_pair(tmp_path)
+    there.write_text(there.read_text() + "\n[learn.optimizer]\nmax_evaluations = 2\nthreshold = 0.0\n")
+    for model in ("cells-axis", "features", "cells"):
+        proc = hfnav("learn", there, "--model", model, "--out", tmp_path / f"{model}.npz", "--json")
+        assert proc.returncode == 0, proc.stderr
+        info = json.loads(proc.stdout)
+        if model == "cells-axis":
+            assert info["evaluations"] == 2 and info["stop_reason"] == "evaluations" and not info["converged"], info
+        else:
+            assert info["evaluations"] > 2 and info["stop_reason"] in CONVERGED_REASONS and info["converged"], info
 
 
 def test_a_per_cell_profile_refuses_scenarios_of_different_maps(tmp_path):
