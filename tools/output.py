@@ -1,11 +1,12 @@
 """The one way ``hfnav`` writes files: an :class:`OutputSet`, committed all together or not at all.
 
 Every command lists its outputs up front with :meth:`OutputSet.add`, which checks the overwrite
-rules before any work is done and returns a unique temporary path beside each output
-(``.NAME.<random>.tmp``, so concurrent runs never share one). The command writes there. When
-the ``with`` block ends normally, the files are renamed into place with interrupts held off;
-when it ends by an exception (an interrupt or SIGTERM included), every temporary file is
-removed and nothing is replaced.
+rules before any work is done, creates an output's missing folders (as ``mkdir -p``), and
+returns a unique temporary path beside each output (``.NAME.<random>.tmp``, so concurrent runs
+never share one). The command writes there. When the ``with`` block ends normally, the files
+are renamed into place with interrupts held off; when it ends by an exception (an interrupt or
+SIGTERM included), every temporary file is removed, nothing is replaced, and the folders it
+created are removed again while they are empty.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from hfnav.tools.common import InputError
+from hfnav.tools.common import InputError, missing_dirs, remove_empty_dirs
 
 __all__ = ["OutputSet", "write_json"]
 
@@ -52,6 +53,7 @@ class OutputSet:
         self.inputs = [Path(p) for p in inputs if p is not None]
         self.inside = Path(inside).resolve() if inside is not None else None
         self._pending: list[tuple[Path, Path]] = []
+        self._created: list[list[Path]] = []  # the folders each add() made, deepest first
         self.committed: list[Path] = []
 
     def add(self, path, *, what: str = "output") -> Path:
@@ -63,7 +65,7 @@ class OutputSet:
         if self.inside is not None and parent.resolve() != self.inside:
             raise InputError(f"{final}: would be written outside the output folder {self.inside}")
         if not parent.is_dir():
-            raise InputError(f"{final}: the directory {parent} does not exist")
+            self._make_dirs(final, parent)
         if not os.access(parent, os.W_OK | os.X_OK):
             raise InputError(f"{final}: the directory {parent} is not writable")
         for other, _ in self._pending:
@@ -88,6 +90,15 @@ class OutputSet:
         os.chmod(tmp, 0o666 & ~umask)
         self._pending.append((final, Path(tmp)))
         return Path(tmp)
+
+    def _make_dirs(self, final: Path, parent: Path) -> None:
+        created = missing_dirs(parent)
+        try:
+            parent.mkdir(parents=True)
+        except OSError as exc:
+            remove_empty_dirs(created)
+            raise InputError(f"{final}: cannot create the directory {parent} ({exc.strerror})") from None
+        self._created.append(created)
 
     def __enter__(self) -> OutputSet:
         return self
@@ -117,10 +128,14 @@ class OutputSet:
         return self.committed
 
     def discard(self) -> None:
-        """Remove every temporary file (outputs already committed stay)."""
+        """Remove every temporary file (outputs already committed stay), and the folders
+        :meth:`add` created if they are empty."""
         for _, tmp in self._pending:
             tmp.unlink(missing_ok=True)
         self._pending = []
+        for created in reversed(self._created):
+            remove_empty_dirs(created)
+        self._created = []
 
 
 def _place_new(tmp: Path, final: Path) -> None:

@@ -138,7 +138,7 @@ def test_output_path_that_cannot_be_written(tmp_path, tiny):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert_bad_input(hfnav("run", tiny, "--out", blocker / "sub"), "cannot create the output directory")
-    assert_bad_input(hfnav("learn", tiny, "--out", tmp_path / "missing" / "p.npz"), "does not exist")
+    assert_bad_input(hfnav("learn", tiny, "--out", blocker / "p.npz"), "cannot create the directory")
     save_ros_map(OccupancyGrid(np.zeros((8, 8), bool), 0.1), tmp_path / "m.yaml")
     assert_bad_input(
         hfnav("field", tmp_path / "m.yaml", "--goal-xy-m", "0.4", "0.4", "--out", blocker / "f.npz"), "f.npz"

@@ -199,7 +199,11 @@ CASES = [
     ("output is a directory", lambda t: ["learn", t / "tiny.toml", "--out", t / "out"], ["not a regular file"]),
     ("output is a device", lambda t: ["learn", t / "tiny.toml", "--out", "/dev/null"], ["not a regular file"]),
     ("output is a FIFO", lambda t: ["learn", t / "tiny.toml", "--out", t / "fifo"], ["not a regular file"]),
-    ("output folder missing", lambda t: ["learn", t / "tiny.toml", "--out", t / "nope" / "p.npz"], ["does not exist"]),
+    (
+        "output folder under a file",
+        lambda t: ["learn", t / "tiny.toml", "--out", t / "tiny.toml" / "deeper" / "p.npz"],
+        ["cannot create the directory"],
+    ),
     ("run --out is a file", lambda t: ["run", t / "tiny.toml", "--out", t / "tiny.toml"], ["not a directory"]),
     # -- special and oversized input files ------------------------------------------------------
     ("scenario is a FIFO", lambda t: ["learn", t / "fifo", "--out", t / "out" / "p.npz"], ["FIFO"]),
