@@ -118,13 +118,32 @@ def densify(xy_cell: np.ndarray, spacing_cell: float) -> tuple[np.ndarray, np.nd
     return np.concatenate(points), np.concatenate(tangents)
 
 
+def _clip_segment(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The end of the part of segment ``a`` -> ``b`` (``a`` inside the box) inside the box."""
+    d = b - a
+    t = 1.0
+    for axis in (0, 1):
+        if d[axis] > 0:
+            t = min(t, (hi[axis] - a[axis]) / d[axis])
+        elif d[axis] < 0:
+            t = min(t, (lo[axis] - a[axis]) / d[axis])
+    return a + t * d
+
+
 def first_crossing(xy_cell: np.ndarray, blocked: np.ndarray) -> tuple[str, tuple[int, int]] | None:
     """Where a polyline (n, 2) in cell coordinates first leaves the grid or enters a blocked cell.
 
     Returns ``("off", ij)`` or ``("blocked", ij)`` for the first such cell along it, else None.
+    A segment is followed only until it is two cells off the grid, so that a point far away (a
+    coordinate of 1e300) costs no more than one at the border.
     """
+    rows, cols = blocked.shape
+    lo, hi = np.array([-2.5, -2.5]), np.array([cols + 1.5, rows + 1.5])
     for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
-        ij = segment_cells(a, b)
+        if not (np.all(a >= lo) and np.all(a <= hi)):  # only the first point can be: the others end a segment
+            ij = xy_cell_to_ij(np.clip(a, -1e15, 1e15)[None])[0]  # its own cell, where an integer holds it
+            return "off", (int(ij[0]), int(ij[1]))
+        ij = segment_cells(a, _clip_segment(a, b, lo, hi))
         off = ~in_bounds(ij, blocked.shape)
         bad = off.copy()
         bad[~off] = blocked[ij[~off, 0], ij[~off, 1]]

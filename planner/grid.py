@@ -38,6 +38,7 @@ __all__ = [
     "load_epic_png",
     "load_ros_map",
     "read_ros_map",
+    "ros_map_image_path",
     "save_ros_map",
     "segment_cells",
     "xy_cell_to_ij",
@@ -326,6 +327,26 @@ def _yaml_number(doc: dict, key: str, path: Path, default=None) -> float:
     return float(value)
 
 
+def _image_beside(name: str, yaml_path: Path) -> Path:
+    """The image a map YAML names: an absolute path, or one relative to the YAML's folder."""
+    image = Path(name)
+    return image if image.is_absolute() else yaml_path.parent / image
+
+
+def ros_map_image_path(yaml_path: str | os.PathLike) -> Path | None:
+    """The image file the ROS map YAML ``yaml_path`` names, or None if it cannot be read or names none
+    (:func:`read_ros_map` says why)."""
+    import yaml
+
+    yaml_path = Path(yaml_path)
+    try:
+        doc = yaml.safe_load(read_text(yaml_path, "map file", MapFormatError, max_bytes=1_000_000))
+    except (MapFormatError, yaml.YAMLError, ValueError, RecursionError):
+        return None
+    name = doc.get("image") if isinstance(doc, dict) else None
+    return _image_beside(name, yaml_path) if isinstance(name, str) and name and "\x00" not in name else None
+
+
 def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
     """Read a ROS map_server map: a YAML file and the PGM or PNG image it names.
 
@@ -368,9 +389,7 @@ def read_ros_map(yaml_path: str | os.PathLike) -> RosMap:
         raise MapFormatError(f"{yaml_path}: need 0 <= free_thresh <= occupied_thresh <= 1")
     if not isinstance(doc["image"], str) or not doc["image"] or "\x00" in doc["image"]:
         raise MapFormatError(f"{yaml_path}: 'image' must name the map's image file, got {doc['image']!r}")
-    image_path = Path(doc["image"])
-    if not image_path.is_absolute():
-        image_path = yaml_path.parent / image_path
+    image_path = _image_beside(doc["image"], yaml_path)
     if not image_path.exists():
         raise MapFormatError(f"{shown(yaml_path)}: image {doc['image']!r} not found at {shown(image_path)}")
     value = _read_grey_image(image_path)[::-1].astype(float)

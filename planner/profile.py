@@ -44,6 +44,7 @@ VERSION = 2
 KINDS = ("cells", "features", "cells-axis", "features-axis")
 MAX_PROFILE_BYTES = 2_000_000_000
 MAX_ELEMENTS = 60_000_000  # 20 M cells of three parameters: larger than any building floor at 5 cm
+MAX_TEXT_CHARS = 10_000_000  # a text member (the provenance): far more than any profile's
 
 
 class ProfileError(ValueError):
@@ -170,8 +171,12 @@ def _headers(zf: zipfile.ZipFile, path: Path) -> dict[str, tuple[tuple[int, ...]
                 raise ProfileError(f"{path}: member '{name}' is in .npy format {version}, not one numpy writes")
         if dtype.hasobject:
             raise ProfileError(f"{path}: member '{name}' holds Python objects; a profile holds numbers and text")
+        if dtype.kind not in "biufU":
+            raise ProfileError(f"{path}: member '{name}' is of type {dtype.str}; a profile holds numbers and text")
         if int(np.prod(shape, dtype=np.int64)) > MAX_ELEMENTS:
             raise ProfileError(f"{path}: member '{name}' has shape {shape}, larger than any profile")
+        if dtype.kind == "U" and (shape != () or dtype.itemsize // 4 > MAX_TEXT_CHARS):
+            raise ProfileError(f"{path}: member '{name}' is text of type {dtype.str} {shape}, larger than any profile")
         out[name] = (tuple(shape), dtype)
     return out
 
@@ -191,6 +196,14 @@ def _numbers(data, key: str, path: Path, shape: tuple | None = None) -> np.ndarr
     if not np.isfinite(value).all():
         raise ProfileError(f"{path}: '{key}' holds NaN or infinite values")
     return value
+
+
+def _whole(data, key: str, path: Path, shape: tuple) -> np.ndarray:
+    """Whole numbers of ``shape`` (stored as integers, or as floats without a fraction)."""
+    value = _numbers(data, key, path, shape)
+    if value.dtype.kind == "f" and (np.any(value != np.round(value)) or np.abs(value).max(initial=0) > 2**53):
+        raise ProfileError(f"{path}: '{key}' must be whole numbers, got {np.array2string(value, precision=6)}")
+    return value.astype(np.int64)
 
 
 # What zipfile, zlib and numpy raise on a damaged archive: a bad CRC or deflate stream, a
@@ -221,7 +234,7 @@ def _profile_from(data, headers: dict, path: Path) -> Profile:
             raise ProfileError(f"{path}: not an hfnav profile (no '{key}')")
     if _text(data, "format", path) != FORMAT:
         raise ProfileError(f"{path}: not an hfnav profile")
-    version = int(_numbers(data, "version", path, ())) if "version" in headers else 1
+    version = _whole(data, "version", path, ())[()] if "version" in headers else 1
     kind = _text(data, "kind", path)
     if version == 1:
         kind = {"cells": "cells-axis", "features": "features-axis"}.get(kind, kind)
@@ -232,10 +245,10 @@ def _profile_from(data, headers: dict, path: Path) -> Profile:
             "data_",
         )
     else:
-        raise ProfileError(f"{path}: profile version {version}; this hfnav reads versions 1 and {VERSION}")
+        raise ProfileError(f"{path}: profile version {version:.6g}; this hfnav reads versions 1 and {VERSION}")
     if kind not in KINDS:
         raise ProfileError(f"{path}: unknown profile kind '{kind}'")
-    shape = tuple(int(v) for v in _numbers(data, grid_keys[0], path, (2,)))
+    shape = tuple(int(v) for v in _whole(data, grid_keys[0], path, (2,)))
     if min(shape) < 1:
         raise ProfileError(f"{path}: grid shape must be positive, got {shape}")
     resolution = float(_numbers(data, grid_keys[1], path, ()))
@@ -266,6 +279,10 @@ def _profile_from(data, headers: dict, path: Path) -> Profile:
         provenance = json.loads(_text(data, "provenance", path))
     except json.JSONDecodeError as exc:
         raise ProfileError(f"{path}: provenance is not JSON ({exc.msg})") from None
+    except RecursionError:
+        raise ProfileError(f"{path}: provenance is nested too deeply") from None
+    if not isinstance(provenance, dict):
+        raise ProfileError(f"{path}: provenance must be a JSON object, got {type(provenance).__name__}")
     return Profile(kind, GridFingerprint(shape, resolution, origin, digest), payload, provenance)
 
 

@@ -101,7 +101,7 @@ def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
         two rows, or time that does not increase.
     """
     path = Path(path)
-    text = read_text(path, "demonstration file", DemoCsvError, max_bytes=MAX_DEMO_BYTES)
+    text = read_text(path, "demonstration file", DemoCsvError, max_bytes=MAX_DEMO_BYTES).removeprefix("\ufeff")
     header, body = {}, []
     for line in text.splitlines():
         if line.startswith("#"):
@@ -133,6 +133,9 @@ def read_demo_csv(path: str | os.PathLike) -> DemoRecording:
 
 def _parse_rows(path: Path, reader) -> tuple[list[str], list[list[float]]]:
     names = [n.strip() for n in next(reader)]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise DemoCsvError(f"{shown(path)}: column {shown(twice[0])} is given twice")
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         raise DemoCsvError(f"{shown(path)}: missing column(s) {', '.join(missing)} (need {','.join(REQUIRED)})")
@@ -141,6 +144,8 @@ def _parse_rows(path: Path, reader) -> tuple[list[str], list[list[float]]]:
         if len(row) != len(names):
             raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has {len(row)} fields, expected {len(names)}")
         try:
+            if any("_" in v for v in row):  # float() reads "2_5" as 25
+                raise ValueError
             rows.append([float(v) for v in row])
         except ValueError:
             raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has a non-numeric value") from None

@@ -141,8 +141,8 @@ def _check_size(shape, resolution_m: float, max_cells: int | None, where) -> Non
     if max_cells is not None and rows * cols > max_cells:
         raise TaskError(
             f"{where}: a {rows}x{cols} grid at {resolution_m:g} m ({rows * cols:,} cells) is more than the "
-            f"{max_cells:,} this machine's memory can solve; use a coarser resolution_m, tighter bounds, "
-            "or pass --max-memory-gb"
+            f"{max_cells:,} cells a solve can have in the memory allowed (what is available, or --max-memory-gb); "
+            "use a coarser resolution_m or tighter bounds"
         )
 
 

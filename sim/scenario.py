@@ -38,6 +38,7 @@ __all__ = [
     "Task",
     "Wall",
     "load_scenario",
+    "scenario_files",
     "read_toml",
 ]
 
@@ -171,6 +172,7 @@ class Scenario:
     task: Task = field(default_factory=Task)
     demos: tuple[Demo, ...] = ()
     learn: LearnSpec = field(default_factory=LearnSpec)
+    sources: tuple[Path, ...] = ()  # the TOML files read: this one, then those of [scene] from
 
     @property
     def grid_only(self) -> bool:
@@ -267,6 +269,8 @@ def _demos(top: Table, base: Path) -> tuple[Demo, ...]:
         cells = d.vectors("cells_rc", 2, min_count=2)
         if (file is None) == (cells is None):
             raise ScenarioError(f"{d.path}: '{d.where}' needs exactly one of file or cells_rc")
+        if file is not None and not file.strip():
+            raise ScenarioError(f"{d.path}: '{d.where}.file' is empty; give the demonstration's CSV")
         role = d.string("role", choices=("train", "heldout")) or "train"
         d.done()
         demos.append(Demo((base / file) if file else None, cells, role))
@@ -331,9 +335,25 @@ def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
         task=_task(top.table("task")),
         demos=_demos(top, base),
         learn=learn,
+        sources=(path, *(source.sources if source is not None else ())),
     )
     top.done()
     return scenario
+
+
+def scenario_files(scenario: Scenario) -> list[Path]:
+    """Every file ``scenario`` is read from: its TOML files (its own and those of ``[scene]
+    from``), its map's YAML and image, its URDF models and its demonstrations' CSVs. A command
+    must never write over one of them."""
+    from hfnav.planner.grid import ros_map_image_path
+
+    scene = scenario.scene
+    files = [*(scenario.sources or (scenario.path,))]
+    if scene.map is not None:
+        files += [scene.map, ros_map_image_path(scene.map)]
+    files += [Path(m.urdf) for m in scene.models]
+    files += [d.file for d in scenario.demos if d.file is not None]
+    return [f for f in files if f is not None]
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

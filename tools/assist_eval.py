@@ -47,12 +47,12 @@ def main(args) -> int:
     from hfnav.sim.episode import random_starts
     from hfnav.sim.learning import learn_profile, load_demos
     from hfnav.sim.planning import build_problem
-    from hfnav.sim.scenario import load_scenario
+    from hfnav.sim.scenario import load_scenario, scenario_files
 
     if args.starts > MAX_STARTS:
         raise InputError(f"--starts: at most {MAX_STARTS}, got {args.starts}")
     scenario = load_scenario(args.scenario)
-    with OutputSet(force=args.force, inputs=[scenario.path, args.profile]) as outputs:
+    with OutputSet(force=args.force, inputs=[*scenario_files(scenario), args.profile]) as outputs:
         tmp = outputs.add(args.out)
         problem = build_problem(scenario)
         demos = load_demos(problem, "train")

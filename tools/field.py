@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from hfnav.planner.field import SorSettings, solve_field
-from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map
+from hfnav.planner.grid import MapFormatError, OccupancyGrid, load_epic_png, load_ros_map, ros_map_image_path
 from hfnav.planner.policy import validity
 from hfnav.planner.profile import load_profile
 from hfnav.tools.common import (
@@ -68,7 +68,8 @@ def load_map(path: Path) -> tuple[OccupancyGrid, np.ndarray | None]:
 
 def main(args) -> int:
     path = args.map
-    with OutputSet(force=args.force, inputs=[path, args.params]) as outputs:
+    image = ros_map_image_path(path) if path.suffix.lower() in (".yaml", ".yml") else None
+    with OutputSet(force=args.force, inputs=[path, image, args.params]) as outputs:
         npz = outputs.add(args.out) if args.out else None
         png = outputs.add(args.png) if args.png else None
         grid, png_goal = load_map(path)

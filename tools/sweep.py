@@ -6,7 +6,7 @@ import os
 import time
 from pathlib import Path
 
-from hfnav.sim.scenario import load_scenario
+from hfnav.sim.scenario import load_scenario, scenario_files
 from hfnav.tools.common import InputError, Progress, positive_int, seed, tcp_answers
 from hfnav.tools.output import OutputSet, write_json
 
@@ -48,7 +48,7 @@ def main(args) -> int:
             reason = tcp_answers(host.strip("[]"), int(port))
             if reason is not None:
                 raise InputError(f"--ray: nothing answers at {args.ray} ({reason})")
-    with OutputSet(force=args.force, inputs=args.scenarios) as outputs:
+    with OutputSet(force=args.force, inputs=[f for sc in scenarios for f in scenario_files(sc)]) as outputs:
         out = outputs.add(args.out)
         fields = ("generic", "learned") if args.field == "both" else (args.field,)
         tasks = plan_tasks(paths, args.starts, args.seed, fields)

@@ -24,7 +24,7 @@ import numpy as np
 from hfnav.sim.assist import ASSIST_MODES, AssistSettings
 from hfnav.sim.demo_csv import ASSIST_COLUMNS, COLUMNS, DemoWriter
 from hfnav.sim.planning import build_problem
-from hfnav.sim.scenario import load_scenario
+from hfnav.sim.scenario import load_scenario, scenario_files
 from hfnav.tools.common import InputError, lag_seconds, positive_float, seed, tcp_answers
 from hfnav.tools.output import OutputSet
 
@@ -159,7 +159,7 @@ def main(args) -> int:
         profile = load_profile(args.profile)
     live = live_address(args.live)
     script = ScriptInput(Path(kind[len("script:") :])) if kind.startswith("script:") else None
-    inputs = [scenario.path, script.path if script else None, args.profile]
+    inputs = [*scenario_files(scenario), script.path if script else None, args.profile]
     interrupted = None
     with OutputSet(force=args.force, inputs=inputs) as outputs:
         csv_tmp = outputs.add(args.out)

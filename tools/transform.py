@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hfnav.sim.scenario import NAME_PATTERN, load_scenario
+from hfnav.sim.scenario import NAME_PATTERN, load_scenario, scenario_files
 from hfnav.sim.transform import Rotation, TransformError, write_rotated
 from hfnav.tools.common import InputError, finite_float
 from hfnav.tools.output import OutputSet
@@ -28,13 +28,21 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
+MAX_PIVOT_M = 1e6  # a pivot further out loses the scene's centimetres to rounding
+
+
 def main(args) -> int:
     scenario = load_scenario(args.scenario)  # validated first
     name = args.name or args.out.stem
     if not NAME_PATTERN.fullmatch(name):
-        raise InputError(f"--name must be a plain name of letters, digits, '_', '.' and '-', got {name[:120]!r}")
+        what = "--name" if args.name else f"the file name of --out, {args.out.name!r}, is not one: give --name; it"
+        raise InputError(f"{what} must be a plain name of letters, digits, '_', '.' and '-', got {name[:120]!r}")
+    if max(abs(v) for v in args.about) > MAX_PIVOT_M:
+        raise InputError(
+            f"--about {args.about[0]:.6g} {args.about[1]:.6g}: the pivot must be within {MAX_PIVOT_M:.0e} m of the origin"
+        )
     rot = Rotation(math.radians(args.rotate_deg), tuple(args.about))
-    inputs = [scenario.path, scenario.scene.map, *(d.file for d in scenario.demos)]
+    inputs = scenario_files(scenario)
     try:
         with OutputSet(force=args.force, inputs=inputs) as outputs:
             written = write_rotated(scenario, rot, args.out, name, outputs.add)

@@ -69,3 +69,32 @@ def test_bad_paths_are_refused():
             right_side_share(blocked, bad, near_cell=4)
     with pytest.raises(ValueError, match="near_cell"):
         right_side_share(blocked, np.zeros((2, 2)), near_cell=0)
+
+
+def _first_crossing_unclipped(xy_cell, blocked):
+    from hfnav.planner.grid import in_bounds, segment_cells
+
+    for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
+        ij = segment_cells(a, b)
+        off = ~in_bounds(ij, blocked.shape)
+        bad = off.copy()
+        bad[~off] = blocked[ij[~off, 0], ij[~off, 1]]
+        if bad.any():
+            k = int(np.argmax(bad))
+            return ("off" if off[k] else "blocked"), (int(ij[k, 0]), int(ij[k, 1]))
+    return None
+
+
+def test_first_crossing_follows_a_segment_only_near_the_grid_and_finds_the_same_cell():
+    from hfnav.planner.demos import first_crossing
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        rows, cols = rng.integers(3, 15, size=2)
+        blocked = rng.random((rows, cols)) < 0.1
+        xy = rng.uniform(-8, max(rows, cols) + 8, size=(rng.integers(2, 6), 2))
+        assert first_crossing(xy, blocked) == _first_crossing_unclipped(xy, blocked), xy
+    blocked = np.zeros((10, 10), bool)
+    for far in ([1e300, 1.0], [-1e15, -1e15], [2.0, 1e12]):  # would be 1e300 cells to walk
+        assert first_crossing(np.array([[2.0, 2.0], far, [5.0, 5.0]]), blocked)[0] == "off"
+        assert first_crossing(np.array([far, [5.0, 5.0]]), blocked)[0] == "off"

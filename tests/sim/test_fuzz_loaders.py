@@ -176,3 +176,18 @@ def test_any_demonstration_csv_reads_or_is_refused_in_one_line(tmp_path, source,
     assert all(name in rec.columns for name in REQUIRED)
     assert rec.xy_m.ndim == 2 and rec.xy_m.shape[1] == 2 and len(rec.xy_m) >= 2
     assert np.isfinite(rec.xy_m).all() and (np.diff(rec.t_s) > 0).all()
+
+
+def test_a_csv_s_byte_order_mark_is_read_past_and_doubled_or_underscored_columns_are_refused(tmp_path):
+    from hfnav.sim.demo_csv import DemoCsvError
+
+    body = "t_s,x_m,y_m,yaw_rad\n0,1,2,0\n1,2,2,0\n"
+    (tmp_path / "bom.csv").write_text("\ufeff" + body, encoding="utf-8")
+    rec = read_demo_csv(tmp_path / "bom.csv")
+    np.testing.assert_array_equal(rec.columns["t_s"], [0.0, 1.0])
+    (tmp_path / "twice.csv").write_text("t_s,x_m,y_m,yaw_rad,x_m\n0,1,2,0,99\n1,2,2,0,99\n")
+    with pytest.raises(DemoCsvError, match="twice.csv: column x_m is given twice"):
+        read_demo_csv(tmp_path / "twice.csv")
+    (tmp_path / "under.csv").write_text("t_s,x_m,y_m,yaw_rad\n0,2_5,2,0\n1,2,2,0\n")
+    with pytest.raises(DemoCsvError, match="under.csv: data row 1 has a non-numeric value"):
+        read_demo_csv(tmp_path / "under.csv")

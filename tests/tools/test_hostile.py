@@ -15,6 +15,7 @@ import struct
 import subprocess
 import sys
 import time
+import zipfile
 import zlib
 from pathlib import Path
 
@@ -37,6 +38,8 @@ to_xy_m = [4.0, 3.0]
 start_xy_m = [1.0, 1.5]
 goal_xy_m = [3.0, 1.5]
 """
+CHILD = 'name = "child"\n[scene]\nfrom = "room.toml"\n[task]\nstart_xy_m = [1.0, 1.5]\ngoal_xy_m = [3.0, 1.5]\n'
+ON_MAP = 'name = "onmap"\n[scene]\nmap = "m.yaml"\n[task]\nstart_xy_m = [0.5, 0.5]\ngoal_xy_m = [2.0, 1.0]\n'
 DEMO = "# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,4.5,1.5,0\n2,6.5,1.5,0\n3,7.5,2.5,0\n"
 
 
@@ -72,6 +75,23 @@ def _profile_npz(tmp: Path, name: str, **arrays) -> Path:
     return path
 
 
+def _profile_with_member_header(tmp: Path, name: str, member: str, descr: str) -> Path:
+    """A profile whose member ``member`` declares type ``descr`` in its header, with little data
+    behind it: what the header asks for would be gigabytes."""
+    good = _profile_npz(tmp, f"good_{name}")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(buf, "w") as dst:
+        for info in src.infolist():
+            if info.filename != f"{member}.npy":
+                dst.writestr(info, src.read(info))
+        npy = io.BytesIO()
+        np.lib.format.write_array_header_1_0(npy, {"descr": descr, "fortran_order": False, "shape": ()})
+        dst.writestr(f"{member}.npy", npy.getvalue() + b"\0" * 4096)
+    path = tmp / name
+    path.write_bytes(buf.getvalue())
+    return path
+
+
 def _features_profile(tmp: Path, name: str, **spec) -> Path:
     """A direction-aware features profile with default weights and the spec values ``spec``."""
     from hfnav.planner.travel import TravelModel, TravelSpec
@@ -91,6 +111,17 @@ def _place_vector_profile(tmp: Path, place_xy: np.ndarray) -> Path:
     """A per-cell profile of the tiny grid whose place vector is ``place_xy``."""
     residual = np.zeros((2, 6, 10))
     return _profile_npz(tmp, "pv.npz", kind=np.array("cells"), data_residual=residual, data_place_xy=place_xy)
+
+
+def _far_demo(tmp: Path, x: str, y: str = "1.5", *, first: bool = False) -> str:
+    """A demonstration with one pose (its second, or its ``first``) at (x, y) m: far off the tiny
+    grid, which is 10 m across. Until 2026-12-25 the cells to it were listed, for hours or terabytes."""
+    poses = ["2.5,1.5", f"{x},{y}", "7.5,2.5"]
+    if first:
+        poses[:2] = poses[1::-1]
+    rows = "".join(f"{k},{xy},0\n" for k, xy in enumerate(poses))
+    (tmp / "far.csv").write_text(f"# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n{rows}")
+    return scenario(tmp, GRID + '[[demos]]\nfile = "far.csv"\n')
 
 
 def _still_demo(tmp: Path) -> str:
@@ -186,6 +217,28 @@ CASES = [
     ),
     ("name '.'", run_with(GRID.replace('"tiny"', '"."')), ["'name'"]),
     (
+        "demo pose 1e9 m away",
+        lambda t: ["learn", _far_demo(t, "1e9"), "--out", t / "out" / "p.npz"],
+        ["far.csv", "the demonstration passes through an obstacle"],
+    ),
+    (
+        "demo pose 1e300 m away",
+        lambda t: ["learn", _far_demo(t, "1e300"), "--out", t / "out" / "p.npz"],
+        ["far.csv", "the demonstration"],
+    ),
+    (
+        "demo starting 1e300 m away",
+        lambda t: ["learn", _far_demo(t, "1e300", first=True), "--out", t / "out" / "p.npz"],
+        ["far.csv", "leaves the map"],
+    ),
+    (
+        "demo pose at -1e15, -1e15",
+        lambda t: ["run", _far_demo(t, "-1e15", "-1e15"), "--out", t / "out"],
+        ["far.csv", "the demonstration"],
+    ),
+    ("demo cells 1e300 away", run_with(GRID + "[[demos]]\ncells_rc = [[1, 1], [1e300, 1]]\n"), ["demos[0]"]),
+    ("empty demo file name", run_with(GRID + '[[demos]]\nfile = ""\n'), ["s.toml", "demos[0].file", "is empty"]),
+    (
         "teleop .rrd as the csv",
         lambda t: ["teleop", t / "tiny.toml", "--out", t / "out" / "d.rrd", "--input", f"script:{t / 's.script'}"],
         ["two different outputs"],
@@ -196,6 +249,49 @@ CASES = [
         ["two different outputs"],
     ),
     ("output over an input", lambda t: ["learn", t / "tiny.toml", "--out", t / "tiny.toml"], ["input"]),
+    (
+        "--force over the [scene] from base",
+        lambda t: ["learn", scenario(t, CHILD, "child.toml"), "--out", t / "room.toml", "--force"],
+        ["room.toml", "is an input"],
+    ),
+    (
+        "--force over the map's image",
+        lambda t: ["learn", scenario(t, ON_MAP, "onmap.toml"), "--out", t / "m.pgm", "--force"],
+        ["m.pgm", "is an input"],
+    ),
+    (
+        "transform --force over the map's YAML",
+        lambda t: [
+            "transform",
+            scenario(t, ON_MAP, "onmap.toml"),
+            "--rotate-deg",
+            "90",
+            "--out",
+            t / "m.yaml",
+            "--force",
+        ],  # fmt: skip
+        ["m.yaml", "is an input"],
+    ),
+    (
+        "transform about a far pivot",
+        lambda t: [
+            "transform",
+            t / "room.toml",
+            "--rotate-deg",
+            "180",
+            "--about",
+            "1e308",
+            "1e308",
+            "--out",
+            t / "out" / "big.toml",
+        ],  # fmt: skip
+        ["--about", "pivot"],
+    ),
+    (
+        "transform to a file name that is not a name",
+        lambda t: ["transform", t / "room.toml", "--rotate-deg", "90", "--out", t / "out" / "a b.toml"],
+        ["the file name of --out", "give --name"],
+    ),
     ("output is a directory", lambda t: ["learn", t / "tiny.toml", "--out", t / "out"], ["not a regular file"]),
     ("output is a device", lambda t: ["learn", t / "tiny.toml", "--out", "/dev/null"], ["not a regular file"]),
     ("output is a FIFO", lambda t: ["learn", t / "tiny.toml", "--out", t / "fifo"], ["not a regular file"]),
@@ -406,6 +502,31 @@ CASES = [
         "params of 1e300",
         with_profile(lambda t: _profile_npz(t, "h.npz", data_params=np.full((3, 6, 10), 1e300))),
         ["1e6"],
+    ),
+    (
+        "grid shape of fractions",
+        with_profile(lambda t: _profile_npz(t, "f.npz", grid_shape=np.array([6.7, 10.2]))),
+        ["grid_shape", "whole numbers"],
+    ),
+    (
+        "version 1e300",
+        with_profile(lambda t: _profile_npz(t, "v.npz", version=np.array(1e300))),
+        ["version", "whole numbers"],
+    ),
+    (
+        "provenance a JSON list",
+        with_profile(lambda t: _profile_npz(t, "p.npz", provenance=np.array("[1, 2, 3]"))),
+        ["provenance must be a JSON object"],
+    ),
+    (
+        "provenance text of 2 GB",
+        with_profile(lambda t: _profile_with_member_header(t, "u.npz", "provenance", "<U500000000")),
+        ["provenance", "larger than any profile"],
+    ),
+    (
+        "a member of raw bytes",
+        with_profile(lambda t: _profile_with_member_header(t, "v.npz", "data_pad", "|V40000000")),
+        ["data_pad", "numbers and text"],
     ),
     (
         "huge params header",
