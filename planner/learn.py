@@ -42,7 +42,7 @@ __all__ = [
 
 _TINY_U = 1e-250
 # The stop reasons of a fit that converged, as against one a budget cut off.
-CONVERGED_REASONS = ("threshold", "levelled_off")
+CONVERGED_REASONS = ("threshold", "levelled_off", "no_descent")
 # Cells around a learning region held in its dense coupling: 6000 cells are 0.9 GB in three copies.
 REGION_MAX_COUPLED = 6000
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -290,7 +290,8 @@ class LearnResult:
     stop_reason : str
         ``threshold`` (the loss fell below it), ``levelled_off`` (the best loss improved by less
         than ``stall_rtol`` relative over the last ``stall_window`` evaluations: converged),
-        ``evaluations`` or ``seconds`` (a budget ran out), or L-BFGS's own message.
+        ``no_descent`` (L-BFGS, restarted at the best point with no curvature memory, found no
+        lower loss: converged to rounding), or ``evaluations`` or ``seconds`` (a budget ran out).
     """
 
     params: np.ndarray
@@ -313,8 +314,9 @@ class Recorder:
     """Runs an optimiser on ``value_and_grad`` and records its learning curve and its best point.
 
     ``value_and_grad(theta) -> (loss, gradient, cos)``, with ``cos`` the cosines at the
-    supervised cells. :meth:`minimize` stops at ``settings.threshold``, on a stall, or at the
-    budgets, and keeps the best evaluation.
+    supervised cells. :meth:`minimize` stops at ``settings.threshold``, on a stall, at the
+    budgets, or when L-BFGS restarted at the best point finds no lower loss, and keeps the best
+    evaluation.
     """
 
     def __init__(self, settings: LearnSettings, progress: Callable[[int, float], None] | None = None):
@@ -370,8 +372,15 @@ class Recorder:
                 return loss, grad
 
             options = {"maxfun": s.max_evaluations + 1, "maxiter": s.max_evaluations + 1, "maxcor": s.lbfgs_memory}
-            res = minimize(fun, theta0, jac=True, method="L-BFGS-B", options={**options, "ftol": 0.0, "gtol": 0.0})
-            self.reason = f"lbfgs: {res.message}"
+            # L-BFGS ends by itself only when its line search finds no decrease, which a stale
+            # curvature memory can cause far from a minimum: restart at the best point with none,
+            # until a restart finds nothing lower.
+            theta, before = theta0, None
+            while before is None or self.best[0] < before:
+                before = self.best[0]
+                minimize(fun, theta, jac=True, method="L-BFGS-B", options={**options, "ftol": 0.0, "gtol": 0.0})
+                theta = self.best[1]
+            self.reason = "no_descent"
         except _Stop:
             pass
         return self.best[1]

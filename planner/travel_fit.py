@@ -18,6 +18,7 @@ carries it to the travel-frame drift ``b``, and the chain rule to the model's we
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -187,6 +188,9 @@ class _Scene:
         direction = travel_frame(scene.occupied, scene.goal)
         self.direction_grid = direction
         self.d = direction.reshape(2, -1)[:, self.objective.cells]
+        o = self.objective
+        parts = (np.packbits(scene.occupied), np.packbits(scene.goal), o.sup_cells, o.sup_dir, o.sup_weight)
+        self.key = hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest()
 
     def evaluate(self, b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Loss, its gradient in ``b`` (2, n) and the cosines, for the drift ``b`` at the cells.
@@ -228,17 +232,19 @@ def _objective(scenes: list[_Scene], split, penalty) -> Callable:
     ``split(theta)`` yields, per scene, its drift (2, n) and a function taking that scene's
     gradient in the drift (2, n) to a gradient in theta.
     """
-    total = sum(s.weight for s in scenes)
+    # The scenes' terms are summed in an order fixed by their content, so that a fit does not
+    # depend, through rounding, on the order its demonstrations were listed in.
+    order = sorted(range(len(scenes)), key=lambda k: scenes[k].key)
+    total = sum(scenes[k].weight for k in order)
 
     def value_and_grad(theta):
         loss, grad = penalty(theta)
-        cos_all = []
-        for s, (b, back) in zip(scenes, split(theta), strict=True):
-            f, g_b, cos = s.evaluate(b)
+        terms = [(s.evaluate(b), back) for s, (b, back) in zip(scenes, split(theta), strict=True)]
+        for k in order:
+            (f, g_b, _), back = terms[k]
             loss += f / total
             grad = grad + back(g_b / total)
-            cos_all.append(cos)
-        return loss, grad, np.concatenate(cos_all)
+        return loss, grad, np.concatenate([cos for (_, _, cos), _ in terms])
 
     return value_and_grad
 

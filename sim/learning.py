@@ -252,6 +252,9 @@ class Learned:
         Final angle errors at the first problem's supervised cells.
     supervised_cells : ndarray of int (k,)
         Those cells (flat indices).
+    all_angle_error_rad : ndarray (K,), optional
+        The final angle errors at every problem's supervised cells (K >= k); None when there is
+        one problem (then they are ``angle_error_rad``).
     """
 
     profile: Profile
@@ -263,10 +266,21 @@ class Learned:
     curve: dict
     angle_error_rad: np.ndarray
     supervised_cells: np.ndarray
+    all_angle_error_rad: np.ndarray | None = None
+
+    @property
+    def n_supervised(self) -> int:
+        """Supervised cells over every problem."""
+        return len(self._all_angles)
 
     @property
     def mean_angle_rad(self) -> float:
-        return float(np.mean(self.angle_error_rad)) if len(self.angle_error_rad) else 0.0
+        """Mean final angle error over every problem's supervised cells."""
+        return float(np.mean(self._all_angles)) if len(self._all_angles) else 0.0
+
+    @property
+    def _all_angles(self) -> np.ndarray:
+        return self.angle_error_rad if self.all_angle_error_rad is None else self.all_angle_error_rad
 
 
 def learn_profile(
@@ -343,4 +357,4 @@ def learn_profile(
     profile = Profile(model, data=data, provenance=_provenance(items, model, fit, **extra), **common)
     k = len(fit.supervised_cells[0])
     return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, fit.converged, fit.stop_reason, fit.curve,
-                   fit.angle_error_rad[:k], fit.supervised_cells[0])  # fmt: skip
+                   fit.angle_error_rad[:k], fit.supervised_cells[0], fit.angle_error_rad)  # fmt: skip

@@ -21,7 +21,7 @@ from hfnav.sim.learning import (
     recorded_hand,
 )
 from hfnav.sim.planning import PlanningProblem, build_problem
-from hfnav.sim.scenario import load_scenario
+from hfnav.sim.scenario import load_scenario, scenario_files
 from hfnav.tools.common import InputError, Progress, memory_limit_cells, positive_float, positive_int, seed
 from hfnav.tools.output import OutputSet
 
@@ -87,7 +87,13 @@ def training_demos(problem: PlanningProblem, args) -> list[Demonstration]:
     """The scenario's training demonstrations, refused if one ends outside the goal region."""
     demos = load_demos(problem, "train")
     if not demos:
-        raise InputError(f"{problem.scenario.path}: no [[demos]] to learn from")
+        held = sum(d.role == "heldout" for d in problem.scenario.demos)
+        what = (
+            f'its [[demos]] ({held}) are all role = "heldout" (scored, never learned from)'
+            if held
+            else "no [[demos]] to learn from"
+        )
+        raise InputError(f"{problem.scenario.path}: {what}")
     assisted = [d for d in demos if d.recording is not None and d.recording.assist != "off"]
     for d in assisted:
         text = (
@@ -175,11 +181,23 @@ def summary(learned: Learned, items: list[tuple[PlanningProblem, list[Demonstrat
         "final_error": learned.final_error,
         "converged": learned.converged,
         "mean_angle_rad": learned.mean_angle_rad,
-        "supervised_cells": int(len(learned.supervised_cells)),
+        "supervised_cells": learned.n_supervised,
         "stop_reason": learned.stop_reason,
         "handed": learned.profile.provenance.get("handed"),
         "hands": [{"demo": k, "right_share": recorded_hand(v)} for k, v in hands],
     }
+
+
+def warn_if_cut_off(info: dict) -> None:
+    """Warn on standard error when a budget, not convergence, ended the fit."""
+    if info["converged"] or info["stop_reason"] not in ("evaluations", "seconds"):
+        return
+    budget = f"{info['evaluations']} evaluations" if info["stop_reason"] == "evaluations" else "its time budget"
+    print(
+        f"hfnav: warning: learning stopped at {budget} before it converged (error {info['final_error']:.3g}); "
+        "--max-evaluations or --max-seconds gives it more",
+        file=sys.stderr,
+    )
 
 
 def warn_of_opposite_hands(info: dict, model: str) -> None:
@@ -208,7 +226,7 @@ def warn_of_opposite_hands(info: dict, model: str) -> None:
 def main(args) -> int:
     check_learning_options(args)
     scenarios = [load_scenario(p) for p in args.scenarios]
-    inputs = [p for sc in scenarios for p in (sc.path, *(d.file for d in sc.demos))]
+    inputs = [p for sc in scenarios for p in scenario_files(sc)]
     with OutputSet(force=args.force, inputs=inputs) as outputs:
         out = outputs.add(args.out)
         rrd = outputs.add(args.rrd) if args.rrd else None
@@ -230,6 +248,7 @@ def main(args) -> int:
                 log.log_learning(name, learned, problem.cspace)
                 log.send_blueprint([], learning=[name])
     names = ", ".join(sc.name for sc in scenarios)
+    warn_if_cut_off(info)
     warn_of_opposite_hands(info, args.model)
     if args.json:
         print(json.dumps({"scenarios": [sc.name for sc in scenarios], "profile": str(args.out), **info}))
@@ -240,7 +259,10 @@ def main(args) -> int:
     print(
         f"  error {info['final_error']:.3g} ({info['stop_reason'].replace('_', ' ')}), mean angle error {info['mean_angle_rad']:.4f} rad"
     )
-    print(f"  over {info['supervised_cells']} supervised cells; profile: {args.out}")
+    said = {True: "; declared handed", False: "; declared not handed"}.get(info["handed"], "")
+    print(f"  over {info['supervised_cells']} supervised cells{said}; profile: {args.out}")
+    if args.rrd:
+        print(f"  Rerun log: {args.rrd}")
     shares = ", ".join(
         f"{h['demo']} {'-' if h['right_share'] is None else format(h['right_share'], '.0%')}" for h in info["hands"]
     )

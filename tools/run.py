@@ -20,7 +20,7 @@ from hfnav.planner.profile import load_profile
 from hfnav.sim.episode import plan_path_xy_m, run_episode
 from hfnav.sim.learning import load_demos
 from hfnav.sim.planning import build_problem
-from hfnav.sim.scenario import load_scenario
+from hfnav.sim.scenario import load_scenario, scenario_files
 from hfnav.sim.world import World
 from hfnav.tools.common import (
     InputError,
@@ -38,6 +38,7 @@ from hfnav.tools.learn import (
     learn_with_progress,
     summary,
     training_demos,
+    warn_if_cut_off,
     warn_of_opposite_hands,
 )
 from hfnav.tools.output import OutputSet, write_json
@@ -79,16 +80,39 @@ def main(args) -> int:
         raise
 
 
+_LEARNING_OPTIONS = {  # option -> its value when not given (add_learning_options)
+    "--model": ("model", "cells"),
+    "--method": ("method", None),
+    "--supervision": ("supervision", None),
+    "--handed": ("handed", None),
+    "--max-evaluations": ("max_evaluations", None),
+    "--max-seconds": ("max_seconds", None),
+    "--accept-incomplete": ("accept_incomplete", False),
+    "--accept-assisted": ("accept_assisted", False),
+}
+
+
+def check_run_options(args) -> None:
+    """Refuse options that a run which does not learn would ignore."""
+    if args.profile and args.no_learn:
+        raise InputError("--profile drives that profile, --no-learn the generic field alone: give one of them")
+    given = [opt for opt, (key, unset) in _LEARNING_OPTIONS.items() if getattr(args, key) != unset]
+    if given and (args.profile or args.no_learn):
+        why = "--profile drives a profile learned before" if args.profile else "--no-learn learns nothing"
+        raise InputError(f"{given[0]} sets how to learn, and {why}")
+    check_learning_options(args)
+
+
 def _main(args) -> int:
     from hfnav.sim.rerun_log import RunLog
     from hfnav.tools.figures import fields_figure, learning_figure
 
-    check_learning_options(args)
+    check_run_options(args)
     scenario = load_scenario(args.scenario)
     out_dir = check_writable_dir(args.out)
     name = scenario.name
     learns = not args.profile and not args.no_learn and bool(scenario.train_demos)
-    inputs = [scenario.path, args.profile, *(d.file for d in scenario.demos)]
+    inputs = [*scenario_files(scenario), args.profile]
     with OutputSet(force=args.force, inputs=inputs, inside=out_dir) as outputs:
         paths = {"json": out_dir / f"{name}.json", "rrd": out_dir / f"{name}.rrd"}
         paths["fields"] = out_dir / f"{name}_fields.png"
@@ -104,21 +128,23 @@ def _main(args) -> int:
         rng = np.random.default_rng(args.seed)
         generic = solve_field(problem.cspace.occupied, problem.goal)
         fields = {"generic": generic}
-        learned, demos, profile, learn_info = None, [], None, None
-        if args.profile:
-            profile = load_profile(args.profile)
-            # Score against the scenario's demonstrations; a held-out one where there is no other.
-            demos = load_demos(problem, "train") or load_demos(problem, "heldout")
-        elif learns:
+        learned, profile, learn_info, scored_role = None, None, None, "train"
+        if learns:
             demos = training_demos(problem, args)
             learned = learn_with_progress([(problem, demos)], args)
             learn_info = summary(learned, [(problem, demos)])
+            warn_if_cut_off(learn_info)
             warn_of_opposite_hands(learn_info, args.model)
             profile = learned.profile
+        else:
+            # Score against the scenario's demonstrations; a held-out one where there is no other.
+            demos = load_demos(problem, "train")
+            if not demos:
+                demos, scored_role = load_demos(problem, "heldout"), "heldout"
+            profile = load_profile(args.profile) if args.profile else None
         if profile is not None:
             params = problem.profile_params(profile, source=str(args.profile or scenario.path))
-            label = "transfer" if args.profile and profile.kind.startswith("features") else "learned"
-            fields[label] = solve_field(problem.cspace.occupied, problem.goal, params)
+            fields[_profile_label(args.profile, profile)] = solve_field(problem.cspace.occupied, problem.goal, params)
         start_xy, start_yaw = _start(problem, demos)
         jitter = float(args.start_jitter_m)
         if jitter > 0:
@@ -172,7 +198,10 @@ def _main(args) -> int:
                 "valid_fraction": {label: validity(f).valid_fraction for label, f in fields.items()},
             },
             "learn": learn_info,
-            "profile": {"file": str(args.profile), "kind": profile.kind} if args.profile else None,
+            "scored_against": {"demo": demos[0].label, "role": scored_role} if demos else None,
+            "profile": {"file": str(args.profile), "kind": profile.kind, "label": _profile_label(args.profile, profile)}
+            if args.profile
+            else None,
             "episodes": [{**ep.metrics(), "realtime_factor": round(ep.realtime_factor, 2)} for ep in episodes],
             "outputs": {key: str(path) for key, path in paths.items()},
         }
@@ -181,9 +210,17 @@ def _main(args) -> int:
     return 0 if all(ep.reached_goal and ep.collisions == 0 for ep in episodes) else 1
 
 
+def _profile_label(path, profile) -> str:
+    """The row of a profile's drive: ``learned`` (learned here, or a per-cell profile of this map)
+    or ``transfer`` (a features profile brought from elsewhere)."""
+    return "transfer" if path and profile.kind.startswith("features") else "learned"
+
+
 def _print_summary(report: dict, paths: dict) -> None:
-    grid, lr = report["grid"], report["learn"]
+    grid, lr, prof = report["grid"], report["learn"], report["profile"]
     print(f"scenario {report['scenario']}: grid {grid['rows']}x{grid['cols']} at {grid['resolution_m']} m")
+    if prof:
+        print(f"profile {prof['file']}: a '{prof['kind']}' profile, driven as '{prof['label']}'")
     if lr:
         print(
             f"learned: {lr['evaluations']} evaluations, {lr['seconds']:.2f} s, error {lr['final_error']:.3g}, "
@@ -200,6 +237,9 @@ def _print_summary(report: dict, paths: dict) -> None:
             f"{ep['time_s']:>7.1f} {ep['path_length_m']:>8.2f} {ep['min_clearance_m']:>11.2f} "
             f"{('-' if h is None else f'{h:.3f}'):>11}"
         )
+    if report["scored_against"]:
+        held = " (held out: never learned from)" if report["scored_against"]["role"] == "heldout" else ""
+        print(f"hausdorff_m: the largest distance between the drive and {report['scored_against']['demo']}{held}")
     rerun = Path(sys.executable).parent / "rerun"
     for key, path in paths.items():
         hint = f"  (review: {rerun if rerun.exists() else 'rerun'} {path})" if key == "rrd" else ""

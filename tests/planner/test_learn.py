@@ -128,3 +128,25 @@ def test_tube_covers_the_nodes_and_pulls_back():
     assert set(nodes.cells) <= set(tube.cells)
     assert len(tube) > 2 * len(nodes)
     np.testing.assert_allclose(np.hypot(*tube.direction.T), 1.0)
+
+
+def test_lbfgs_is_restarted_until_it_finds_nothing_lower_and_that_counts_as_converged():
+    """With ftol = gtol = 0, L-BFGS ends by itself only when its line search finds no decrease;
+    the recorder restarts it at the best point and stops when a restart finds nothing lower."""
+    from hfnav.planner.learn import CONVERGED_REASONS, Recorder
+
+    scale = np.array([1.0, 10.0, 100.0])
+    calls = []
+
+    def value_and_grad(theta):
+        calls.append(theta.copy())
+        d = theta - 1.0
+        return float(np.sum(scale * d**2)), 2 * scale * d, np.ones(1)
+
+    rec = Recorder(LearnSettings(threshold=0.0, max_evaluations=500, max_seconds=60.0))
+    theta = rec.minimize(value_and_grad, np.zeros(3))
+    assert rec.reason == "no_descent" and rec.reason in CONVERGED_REASONS
+    np.testing.assert_allclose(theta, 1.0, atol=1e-7)
+    assert len(calls) < 500
+    # The last restart began at the best point (evaluated again there) and found nothing lower.
+    assert sum(np.array_equal(c, theta) for c in calls) >= 2

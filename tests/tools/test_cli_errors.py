@@ -145,6 +145,25 @@ def test_output_path_that_cannot_be_written(tmp_path, tiny):
     )
 
 
+def test_run_refuses_options_it_would_ignore(tmp_path, tiny):
+    out, profile = tmp_path / "o", tmp_path / "p.npz"
+    for extra, needle in (
+        (["--profile", profile, "--no-learn"], "give one of them"),
+        (["--profile", profile, "--max-evaluations", "3"], "--max-evaluations sets how to learn, and --profile"),
+        (["--no-learn", "--model", "features"], "--model sets how to learn, and --no-learn"),
+        (["--no-learn", "--handed", "yes"], "--handed sets how to learn"),
+        (["--profile", profile, "--accept-incomplete"], "--accept-incomplete sets how to learn"),
+    ):
+        assert_bad_input(hfnav("run", tiny, "--out", out, *extra), needle)
+        assert not out.exists()
+
+
+def test_learning_from_held_out_demonstrations_only_is_refused_saying_so(tmp_path):
+    proc = hfnav("learn", SCENARIOS / "office_return.toml", "--out", tmp_path / "p.npz")
+    assert_bad_input(proc, "office_return.toml", 'are all role = "heldout"')
+    assert not (tmp_path / "p.npz").exists()
+
+
 def test_teleop_refuses_a_terminal_it_does_not_have(tmp_path):
     assert_bad_input(hfnav("teleop", SCENARIOS / "gallery.toml", "--out", tmp_path / "d.csv"), "terminal")
     assert not (tmp_path / "d.csv").exists()

@@ -199,6 +199,37 @@ def _tiny_pair(tmp_path):
     return there, back
 
 
+def test_a_run_that_does_not_learn_still_scores_its_drive_and_says_against_what(tmp_path):
+    """--no-learn, a scenario whose only demonstration is held out, and a profile brought from
+    elsewhere: each drive is scored against the scenario's demonstration, and the run says which."""
+    from hfnav.planner.profile import GridFingerprint, Profile, save_profile
+    from hfnav.planner.travel import TravelModel, TravelSpec
+
+    spec = TravelSpec()
+    zero = TravelModel(np.zeros(spec.n_even), np.zeros(spec.n_odd), np.zeros(spec.n_even))
+    profile = tmp_path / "p.npz"
+    save_profile(profile, Profile("features", GridFingerprint((1, 1), 1.0, (0.0, 0.0), ""), zero.to_arrays()))
+    demos = SCENARIOS / "demos"
+    cases = (
+        ("office", ("--no-learn",), "train", demos / "office_keep_right.csv", ["generic"]),
+        ("office_return", (), "heldout", demos / "office_return_keep_right.csv", ["generic"]),
+        ("office_return", ("--profile", profile), "heldout", demos / "office_return_keep_right.csv",
+         ["generic", "transfer"]),
+    )  # fmt: skip
+    for name, extra, role, demo, fields in cases:
+        proc = hfnav("run", SCENARIOS / f"{name}.toml", "--out", tmp_path / "o", *extra, "--force")
+        assert proc.returncode == 0, proc.stderr
+        report = json.loads((tmp_path / "o" / f"{name}.json").read_text())
+        assert [ep["field"] for ep in report["episodes"]] == fields
+        assert all(0 < ep["hausdorff_to_demo_m"] < 1.0 for ep in report["episodes"]), report["episodes"]
+        assert report["scored_against"] == {"demo": str(demo), "role": role}
+        assert f"the largest distance between the drive and {demo}" in proc.stdout
+    assert report["profile"] == {"file": str(profile), "kind": "features", "label": "transfer"}
+    assert f"profile {profile}: a 'features' profile, driven as 'transfer'" in proc.stdout
+    generic, zero_weights = report["episodes"]
+    assert zero_weights["hausdorff_to_demo_m"] == pytest.approx(generic["hausdorff_to_demo_m"], abs=0.02)
+
+
 def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
     there, back = _tiny_pair(tmp_path)
     for model in ("features", "cells"):
@@ -231,15 +262,16 @@ def test_learn_reports_each_drive_s_hand_and_warns_when_two_are_opposite(tmp_pat
     assert proc.returncode == 0, proc.stderr
     hands = {Path(h["demo"]).name: h["right_share"] for h in json.loads(proc.stdout)["hands"]}
     assert hands["gallery_wall_follow.csv"] >= 0.95 and hands["gallery_return_wall_follow.csv"] <= 0.05
-    warning = [line for line in proc.stderr.splitlines() if "warning" in line]
+    # The other warning is the 3-evaluation budget's.
+    warning = [line for line in proc.stderr.splitlines() if "warning" in line and "before it converged" not in line]
     assert len(warning) == 1 and "gallery_wall_follow.csv" in warning[0] and "--handed no" in warning[0]
     proc = hfnav(*args, "--force", "--handed", "yes")  # declared handed: the drives contradict it
     assert proc.returncode == 0 and "declared handed: check the drive that reads the other way" in proc.stderr
     proc = hfnav(*args, "--force", "--handed", "no")  # declared not handed: either hand is kept
-    assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
+    assert proc.returncode == 0 and "one handed profile" not in proc.stderr, proc.stderr
     assert "nearest obstacle on the right for: " in proc.stdout and "gallery_return_wall_follow.csv 0%" in proc.stdout
     one = hfnav("learn", SCENARIOS / "gallery.toml", "--max-evaluations", "3", "--out", tmp_path / "c.npz")
-    assert one.returncode == 0 and "warning" not in one.stderr, one.stderr
+    assert one.returncode == 0 and "one handed profile" not in one.stderr, one.stderr
 
 
 def test_the_declared_hand_reaches_the_profile(tmp_path):
@@ -283,6 +315,8 @@ def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
         info = json.loads(proc.stdout)
         assert info["evaluations"] <= 2 and info["stop_reason"] in ("evaluations", "threshold"), (model, info)
         assert info["converged"] == (info["stop_reason"] == "threshold"), info
+        cut = "warning: learning stopped at 2 evaluations before it converged"
+        assert (cut in proc.stderr) == (info["stop_reason"] == "evaluations"), proc.stderr
     out = tmp_path / "axis.npz"
     proc = hfnav("learn", there, "--model", "features-axis", "--max-seconds", "5", "--out", out)
     assert_bad_input(proc, "--max-evaluations and --max-seconds do not apply")
