@@ -139,9 +139,11 @@ def first_crossing(xy_cell: np.ndarray, blocked: np.ndarray) -> tuple[str, tuple
     """
     rows, cols = blocked.shape
     lo, hi = np.array([-2.5, -2.5]), np.array([cols + 1.5, rows + 1.5])
+    # A point beyond float range in cells (1e308 m on a 0.5 m grid) is far off all the same.
+    xy_cell = np.clip(np.nan_to_num(np.asarray(xy_cell, float), nan=np.inf), -1e300, 1e300)
     for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
         if not (np.all(a >= lo) and np.all(a <= hi)):  # only the first point can be: the others end a segment
-            ij = xy_cell_to_ij(np.clip(a, -1e15, 1e15)[None])[0]  # its own cell, where an integer holds it
+            ij = xy_cell_to_ij(a[None])[0]
             return "off", (int(ij[0]), int(ij[1]))
         ij = segment_cells(a, _clip_segment(a, b, lo, hi))
         off = ~in_bounds(ij, blocked.shape)

@@ -10,10 +10,23 @@ from __future__ import annotations
 import errno
 import math
 import os
+import re
 import stat
 from pathlib import Path
 
-__all__ = ["check_input_file", "is_finite_number", "read_text", "shown"]
+__all__ = ["check_input_file", "is_finite_number", "parse_number", "read_text", "shown"]
+
+# A decimal number as people write it: Python's float() also takes "2_5" (as 25) and digits of
+# other scripts, which no input file of ours means.
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE | re.ASCII)
+
+
+def parse_number(text: str) -> float:
+    """``float(text)`` for a plain decimal number (surrounding blanks allowed); ValueError otherwise."""
+    stripped = text.strip()
+    if not _NUMBER.fullmatch(stripped):
+        raise ValueError(f"not a number: {text!r}")
+    return float(stripped)
 
 
 def is_finite_number(value) -> bool:

@@ -291,7 +291,8 @@ class LearnResult:
         ``threshold`` (the loss fell below it), ``levelled_off`` (the best loss improved by less
         than ``stall_rtol`` relative over the last ``stall_window`` evaluations: converged),
         ``no_descent`` (L-BFGS, restarted at the best point with no curvature memory, found no
-        lower loss: converged to rounding), or ``evaluations`` or ``seconds`` (a budget ran out).
+        lower loss: converged to rounding), ``evaluations`` or ``seconds`` (a budget ran out), or
+        ``no_finite_loss`` (no evaluation was finite).
     """
 
     params: np.ndarray
@@ -380,7 +381,7 @@ class Recorder:
                 before = self.best[0]
                 minimize(fun, theta, jac=True, method="L-BFGS-B", options={**options, "ftol": 0.0, "gtol": 0.0})
                 theta = self.best[1]
-            self.reason = "no_descent"
+            self.reason = "no_descent" if self.best[1] is not None else "no_finite_loss"
         except _Stop:
             pass
         return self.best[1]

@@ -189,7 +189,8 @@ class _Scene:
         self.direction_grid = direction
         self.d = direction.reshape(2, -1)[:, self.objective.cells]
         o = self.objective
-        parts = (np.packbits(scene.occupied), np.packbits(scene.goal), o.sup_cells, o.sup_dir, o.sup_weight)
+        size = np.array([*scene.occupied.shape, scene.resolution_m])
+        parts = (size, np.packbits(scene.occupied), np.packbits(scene.goal), o.sup_cells, o.sup_dir, o.sup_weight)
         self.key = hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest()
 
     def evaluate(self, b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.files import read_text, shown
+from hfnav.planner.files import parse_number, read_text, shown
 
 __all__ = ["ASSIST_COLUMNS", "COLUMNS", "DemoCsvError", "DemoRecording", "DemoWriter", "TickRecorder", "read_demo_csv"]
 
@@ -144,9 +144,7 @@ def _parse_rows(path: Path, reader) -> tuple[list[str], list[list[float]]]:
         if len(row) != len(names):
             raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has {len(row)} fields, expected {len(names)}")
         try:
-            if any("_" in v for v in row):  # float() reads "2_5" as 25
-                raise ValueError
-            rows.append([float(v) for v in row])
+            rows.append([parse_number(v) for v in row])
         except ValueError:
             raise DemoCsvError(f"{shown(path)}: data row {lineno - 1} has a non-numeric value") from None
     return names, rows

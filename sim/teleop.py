@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hfnav.planner.files import read_text
+from hfnav.planner.files import parse_number, read_text
 
 __all__ = [
     "GamepadInput",
@@ -89,7 +89,7 @@ def parse_script(path: str | os.PathLike) -> list[tuple[float, str, tuple]]:
             continue
         parts = line.split()
         try:
-            t = float(parts[0])
+            t = parse_number(parts[0])
         except ValueError:
             raise ScriptError(f"{path}:{n}: expected a time in seconds first, got '{parts[0]}'") from None
         if not math.isfinite(t) or t < 0 or t < last:
@@ -98,7 +98,7 @@ def parse_script(path: str | os.PathLike) -> list[tuple[float, str, tuple]]:
         cmd = parts[1] if len(parts) > 1 else ""
         if cmd == "set" and len(parts) == 4:
             try:
-                args = (float(parts[2]), float(parts[3]))
+                args = (parse_number(parts[2]), parse_number(parts[3]))
             except ValueError:
                 raise ScriptError(f"{path}:{n}: 'set' takes two numbers: v_mps omega_radps") from None
             if not all(math.isfinite(a) for a in args):

@@ -44,7 +44,8 @@ def add_parser(sub, **kw) -> None:
 
 
 def main(args) -> int:
-    with OutputSet(force=args.force) as outputs:
+    shipped = [f for f in sections.SCENARIOS.rglob("*") if f.is_file()]  # what the sections read
+    with OutputSet(force=args.force, inputs=shipped) as outputs:
         out, md = outputs.add(args.out), outputs.add(args.out.with_suffix(".md"))
         figure = outputs.add(args.figures / "transfer_keep_right.png") if args.figures else None
         assist_png = outputs.add(args.figures / "assist_apartment.png") if args.figures else None

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from hfnav.planner.files import parse_number
+
 __all__ = [
     "InputError",
     "Progress",
@@ -114,7 +116,11 @@ def number_type(kind: type, ok, problem: str, name: str):
 
     def convert(text: str):
         try:
-            value = kind(text)
+            value = parse_number(text)
+            if kind is int:
+                if not text.strip().lstrip("+-").isdigit():  # not 1e3 or 2.0
+                    raise ValueError(text)
+                value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
                 f"expected {'a whole number' if kind is int else 'a number'}, got '{text}'"

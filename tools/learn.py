@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from dataclasses import replace
@@ -51,8 +52,9 @@ def add_learning_options(p) -> None:
         "--max-evaluations",
         type=positive_int,
         metavar="N",
-        help="objective-evaluation budget, for every kind (a scenario's [learn.optimizer] and [learn.supervision] "
-        "set cells-axis only: cells and features fit by their own settings, chosen on validation cases)",
+        help="objective-evaluation budget of cells, features and cells-axis (a scenario's [learn.optimizer] and "
+        "[learn.supervision] set cells-axis only: cells and features fit by their own settings, chosen on "
+        "validation cases; features-axis, a fixed baseline, takes no budget)",
     )
     p.add_argument("--max-seconds", type=positive_float, metavar="S", help="wall-time budget of learning, seconds")
     p.add_argument(
@@ -109,6 +111,15 @@ def training_demos(problem: PlanningProblem, args) -> list[Demonstration]:
     for text in problems:
         print(f"hfnav: warning: {text}; learning from it anyway (--accept-incomplete)", file=sys.stderr)
     return demos
+
+
+def learning_options_given(args) -> list[str]:
+    """The options of :func:`add_learning_options` given other than at their defaults, as ``--name``."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_learning_options(parser)
+    defaults = vars(parser.parse_args([]))
+    defaults.pop("max_memory_gb")  # a limit on every solve, learning or not
+    return [f"--{key.replace('_', '-')}" for key, value in defaults.items() if getattr(args, key) != value]
 
 
 def check_learning_options(args) -> None:
@@ -260,7 +271,8 @@ def main(args) -> int:
         f"  error {info['final_error']:.3g} ({info['stop_reason'].replace('_', ' ')}), mean angle error {info['mean_angle_rad']:.4f} rad"
     )
     said = {True: "; declared handed", False: "; declared not handed"}.get(info["handed"], "")
-    print(f"  over {info['supervised_cells']} supervised cells{said}; profile: {args.out}")
+    where = " (the demonstrations' tubes, and the background)" if args.model in ("cells", "features") else ""
+    print(f"  over {info['supervised_cells']} supervised cells{where}{said}; profile: {args.out}")
     if args.rrd:
         print(f"  Rerun log: {args.rrd}")
     shares = ", ".join(

@@ -80,10 +80,16 @@ class OutputSet:
                 raise InputError(f"{final}: exists and is not a regular file")
             if not self.force:
                 raise InputError(f"{final}: exists; pass --force to overwrite")
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=parent)
-        except OSError as exc:
-            raise InputError(f"{final}: cannot write ({exc.strerror})") from None
+        for attempt in (1, 2):
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=parent)
+                break
+            except FileNotFoundError:  # a failing command removed the folder it had made, and we found
+                if attempt == 2:
+                    raise InputError(f"{final}: the directory {parent} was removed while this command ran") from None
+                self._make_dirs(final, parent)
+            except OSError as exc:
+                raise InputError(f"{final}: cannot write ({exc.strerror})") from None
         os.close(fd)
         umask = os.umask(0)
         os.umask(umask)
@@ -92,13 +98,24 @@ class OutputSet:
         return Path(tmp)
 
     def _make_dirs(self, final: Path, parent: Path) -> None:
-        created = missing_dirs(parent)
+        """``mkdir -p parent``, remembering only the levels this command made (another command
+        making the same folder at once is no error, and its folders are not ours to remove)."""
+        made = []
         try:
-            parent.mkdir(parents=True)
+            for level in reversed(missing_dirs(parent)):
+                try:
+                    level.mkdir()
+                except FileExistsError:
+                    if not level.is_dir():
+                        raise
+                else:
+                    made.insert(0, level)
         except OSError as exc:
-            remove_empty_dirs(created)
+            remove_empty_dirs(made)
             raise InputError(f"{final}: cannot create the directory {parent} ({exc.strerror})") from None
-        self._created.append(created)
+        self._created.append(made)
+        if not parent.is_dir():
+            raise InputError(f"{final}: cannot create the directory {parent} (a file of that name exists)")
 
     def __enter__(self) -> OutputSet:
         return self

@@ -36,6 +36,7 @@ from hfnav.tools.learn import (
     add_learning_options,
     check_learning_options,
     learn_with_progress,
+    learning_options_given,
     summary,
     training_demos,
     warn_if_cut_off,
@@ -80,26 +81,17 @@ def main(args) -> int:
         raise
 
 
-_LEARNING_OPTIONS = {  # option -> its value when not given (add_learning_options)
-    "--model": ("model", "cells"),
-    "--method": ("method", None),
-    "--supervision": ("supervision", None),
-    "--handed": ("handed", None),
-    "--max-evaluations": ("max_evaluations", None),
-    "--max-seconds": ("max_seconds", None),
-    "--accept-incomplete": ("accept_incomplete", False),
-    "--accept-assisted": ("accept_assisted", False),
-}
-
-
-def check_run_options(args) -> None:
-    """Refuse options that a run which does not learn would ignore."""
+def check_run_options(args, scenario=None) -> None:
+    """Refuse options that a run which does not learn would ignore: beside ``--profile`` or
+    ``--no-learn`` (before anything is loaded), or for a ``scenario`` with nothing to learn from."""
     if args.profile and args.no_learn:
         raise InputError("--profile drives that profile, --no-learn the generic field alone: give one of them")
-    given = [opt for opt, (key, unset) in _LEARNING_OPTIONS.items() if getattr(args, key) != unset]
+    given = learning_options_given(args)
     if given and (args.profile or args.no_learn):
         why = "--profile drives a profile learned before" if args.profile else "--no-learn learns nothing"
         raise InputError(f"{given[0]} sets how to learn, and {why}")
+    if given and scenario is not None and not scenario.train_demos:
+        raise InputError(f"{given[0]} sets how to learn, and {scenario.path} has no demonstration to learn from")
     check_learning_options(args)
 
 
@@ -109,6 +101,7 @@ def _main(args) -> int:
 
     check_run_options(args)
     scenario = load_scenario(args.scenario)
+    check_run_options(args, scenario)
     out_dir = check_writable_dir(args.out)
     name = scenario.name
     learns = not args.profile and not args.no_learn and bool(scenario.train_demos)

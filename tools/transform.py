@@ -28,7 +28,8 @@ def add_parser(sub, **kw) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
-MAX_PIVOT_M = 1e6  # a pivot further out loses the scene's centimetres to rounding
+# No building needs a pivot further out; a 1e20 m one rounded a room's walls to nothing.
+MAX_PIVOT_M = 1e6
 
 
 def main(args) -> int:

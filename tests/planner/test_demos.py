@@ -95,6 +95,6 @@ def test_first_crossing_follows_a_segment_only_near_the_grid_and_finds_the_same_
         xy = rng.uniform(-8, max(rows, cols) + 8, size=(rng.integers(2, 6), 2))
         assert first_crossing(xy, blocked) == _first_crossing_unclipped(xy, blocked), xy
     blocked = np.zeros((10, 10), bool)
-    for far in ([1e300, 1.0], [-1e15, -1e15], [2.0, 1e12]):  # would be 1e300 cells to walk
+    for far in ([1e300, 1.0], [-1e15, -1e15], [2.0, 1e12], [np.inf, 1.0], [np.nan, 2.0]):  # 1e300 cells to walk
         assert first_crossing(np.array([[2.0, 2.0], far, [5.0, 5.0]]), blocked)[0] == "off"
         assert first_crossing(np.array([far, [5.0, 5.0]]), blocked)[0] == "off"

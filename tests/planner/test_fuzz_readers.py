@@ -277,3 +277,14 @@ def test_every_base_profile_gives_finite_parameters(tmp_path):
         np.savez(path, **members)
         params = load_profile(path).params_for(GRID, GOAL)
         assert params.shape == (3, *GRID.shape) and np.isfinite(params).all() and np.abs(params).max() > 0, name
+
+
+def test_numbers_are_read_as_people_write_them_and_nothing_else():
+    from hfnav.planner.files import parse_number
+
+    for text, value in (("1", 1.0), ("-2.5", -2.5), (".5", 0.5), ("1.", 1.0), ("1e-3", 1e-3), (" 3 ", 3.0)):
+        assert parse_number(text) == value
+    assert math.isinf(parse_number("-inf")) and math.isnan(parse_number("NaN"))
+    for text in ("2_5", "1_000", "\uff12", "0x10", "", "1e", "--1", "1 2", "\u0661"):  # float() takes the first three
+        with pytest.raises(ValueError):
+            parse_number(text)

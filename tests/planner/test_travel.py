@@ -22,6 +22,7 @@ from hfnav.planner.travel_fit import (
     TravelFitSettings,
     TravelScene,
     cells_objective,
+    fit_travel_cells,
     fit_travel_model,
     model_objective,
 )
@@ -311,3 +312,27 @@ def test_a_busy_machine_does_not_change_a_per_cell_fit(rng, monkeypatch):
     assert busy.seconds > 120  # the slow clock passed the old limit
     assert busy.evaluations == real.evaluations and busy.stop_reason == real.stop_reason
     np.testing.assert_array_equal(busy.profile.residual, real.profile.residual)
+
+
+def test_a_fit_from_several_scenes_does_not_depend_on_their_order(rng):
+    """The scenes' terms are summed in an order fixed by their content (occupancy, goal,
+    supervision, shape and cell size), so listing them otherwise gives the same fit to the bit:
+    a room driven there and back, and (for the features model) the same drive on 15 cm cells."""
+    occ, there = _room(rng)
+    back = np.zeros_like(there)
+    back[7, 2] = True
+    out = np.array([[2.0, 7.0], [6.0, 11.5], [12.0, 11.5], [17.0, 7.0]])
+    scenes = [
+        TravelScene(
+            occ, goal, 0.1, supervision_from_demos([demo], occ, goal, SupervisionSettings(), allow_blocked=True)
+        )
+        for goal, demo in ((there, out), (back, out[::-1]))
+    ]
+    coarse = TravelScene(occ, there, 0.15, scenes[0].supervision)  # differs only in its cell size
+    few = LearnSettings(threshold=0.0, max_evaluations=40, stall_window=0)
+    settings = TravelFitSettings(learn=few, cells_learn=few)
+    for fit, listed in ((fit_travel_model, [*scenes, coarse]), (fit_travel_cells, scenes)):
+        a, b = fit(listed, settings=settings), fit(listed[::-1], settings=settings)
+        assert a.evaluations == b.evaluations >= 20 and a.final_error == b.final_error
+        for key, value in a.profile.to_arrays().items():
+            np.testing.assert_array_equal(value, b.profile.to_arrays()[key], err_msg=f"{fit.__name__} {key}")

@@ -156,6 +156,12 @@ def test_run_refuses_options_it_would_ignore(tmp_path, tiny):
     ):
         assert_bad_input(hfnav("run", tiny, "--out", out, *extra), needle)
         assert not out.exists()
+    held_out_only = SCENARIOS / "office_return.toml"
+    proc = hfnav("run", held_out_only, "--out", out, "--max-evaluations", "3")
+    assert_bad_input(
+        proc, "--max-evaluations sets how to learn", "office_return.toml has no demonstration to learn from"
+    )
+    assert not out.exists()
 
 
 def test_learning_from_held_out_demonstrations_only_is_refused_saying_so(tmp_path):

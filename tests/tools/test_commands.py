@@ -242,6 +242,10 @@ def test_one_profile_from_demonstrations_in_both_directions(tmp_path):
 
         prof = load_profile(out)
         assert prof.kind == model and len(prof.provenance["demonstrations"]) == 2
+        alone = [hfnav("learn", sc, "--model", model, "--out", tmp_path / f"{sc.stem}.npz", "--json", "--force")
+                 for sc in (there, back)]  # fmt: skip
+        counts = [json.loads(proc.stdout)["supervised_cells"] for proc in alone]
+        assert info["supervised_cells"] == sum(counts) and min(counts) > 0, (info, counts)
 
 
 @pytest.mark.slow

@@ -113,7 +113,7 @@ def _place_vector_profile(tmp: Path, place_xy: np.ndarray) -> Path:
     return _profile_npz(tmp, "pv.npz", kind=np.array("cells"), data_residual=residual, data_place_xy=place_xy)
 
 
-def _far_demo(tmp: Path, x: str, y: str = "1.5", *, first: bool = False) -> str:
+def _far_demo(tmp: Path, x: str, y: str = "1.5", *, first: bool = False, grid: str = GRID) -> str:
     """A demonstration with one pose (its second, or its ``first``) at (x, y) m: far off the tiny
     grid, which is 10 m across. Until 2026-12-25 the cells to it were listed, for hours or terabytes."""
     poses = ["2.5,1.5", f"{x},{y}", "7.5,2.5"]
@@ -121,7 +121,7 @@ def _far_demo(tmp: Path, x: str, y: str = "1.5", *, first: bool = False) -> str:
         poses[:2] = poses[1::-1]
     rows = "".join(f"{k},{xy},0\n" for k, xy in enumerate(poses))
     (tmp / "far.csv").write_text(f"# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n{rows}")
-    return scenario(tmp, GRID + '[[demos]]\nfile = "far.csv"\n')
+    return scenario(tmp, grid + '[[demos]]\nfile = "far.csv"\n')
 
 
 def _still_demo(tmp: Path) -> str:
@@ -232,6 +232,16 @@ CASES = [
         ["far.csv", "leaves the map"],
     ),
     (
+        "demo pose past float range in cells",  # 1.7e308 m on the room's 0.1 m cells
+        lambda t: [
+            "learn",
+            _far_demo(t, "1.7e308", grid=SCENE),
+            "--out",
+            t / "out" / "p.npz",
+        ],  # fmt: skip
+        ["far.csv", "the demonstration"],
+    ),
+    (
         "demo pose at -1e15, -1e15",
         lambda t: ["run", _far_demo(t, "-1e15", "-1e15"), "--out", t / "out"],
         ["far.csv", "the demonstration"],
@@ -271,6 +281,16 @@ CASES = [
             "--force",
         ],  # fmt: skip
         ["m.yaml", "is an input"],
+    ),
+    (
+        "bench --force over a shipped scenario",
+        lambda t: ["bench", "--quick", "--out", SCENARIOS / "office.toml", "--force"],
+        ["office.toml", "is an input"],
+    ),
+    (
+        "an underscored number",
+        lambda t: ["learn", t / "tiny.toml", "--out", t / "out" / "p.npz", "--max-evaluations", "1_0"],
+        ["--max-evaluations", "1_0"],
     ),
     (
         "transform about a far pivot",

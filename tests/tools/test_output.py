@@ -1,5 +1,7 @@
 """The one output-writing helper: all outputs or none, and no folder left behind by a failure."""
 
+from pathlib import Path
+
 import pytest
 
 from hfnav.tools.common import InputError
@@ -41,3 +43,27 @@ def test_a_refusal_after_a_folder_was_made_removes_it(tmp_path):
         out.add(tmp_path / "new" / "p.npz")
         out.add(tmp_path / "in.toml")  # exists, and no --force
     assert _tree(tmp_path) == ["in.toml"]
+
+
+def test_a_folder_another_command_made_at_the_same_moment_is_shared_and_left_to_it(tmp_path, monkeypatch):
+    real = Path.mkdir
+
+    def made_by_the_other_command_first(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        raise FileExistsError(str(self))
+
+    monkeypatch.setattr(Path, "mkdir", made_by_the_other_command_first)
+    with pytest.raises(RuntimeError), OutputSet() as out:
+        out.add(tmp_path / "a" / "b" / "x.txt").write_text("half")
+        raise RuntimeError("interrupted")
+    monkeypatch.undo()
+    assert _tree(tmp_path) == ["a", "a/b"]  # no error, and neither folder was this command's to remove
+
+
+def test_an_output_that_appears_meanwhile_fails_the_commit_and_keeps_what_was_placed(tmp_path):
+    with pytest.raises(InputError, match="appeared while this command ran"), OutputSet() as out:
+        out.add(tmp_path / "new" / "x.txt").write_text("x")
+        out.add(tmp_path / "new" / "y.txt").write_text("y")
+        (tmp_path / "new" / "y.txt").write_text("another command's")
+    assert _tree(tmp_path) == ["new", "new/x.txt", "new/y.txt"]  # no temporary file left
+    assert (tmp_path / "new" / "y.txt").read_text() == "another command's"
