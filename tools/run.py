@@ -81,17 +81,14 @@ def main(args) -> int:
         raise
 
 
-def check_run_options(args, scenario=None) -> None:
-    """Refuse options that a run which does not learn would ignore: beside ``--profile`` or
-    ``--no-learn`` (before anything is loaded), or for a ``scenario`` with nothing to learn from."""
+def check_run_options(args) -> None:
+    """Refuse, before anything is loaded, options that a run which does not learn would ignore."""
     if args.profile and args.no_learn:
         raise InputError("--profile drives that profile, --no-learn the generic field alone: give one of them")
     given = learning_options_given(args)
     if given and (args.profile or args.no_learn):
         why = "--profile drives a profile learned before" if args.profile else "--no-learn learns nothing"
         raise InputError(f"{given[0]} sets how to learn, and {why}")
-    if given and scenario is not None and not scenario.train_demos:
-        raise InputError(f"{given[0]} sets how to learn, and {scenario.path} has no demonstration to learn from")
     check_learning_options(args)
 
 
@@ -101,7 +98,8 @@ def _main(args) -> int:
 
     check_run_options(args)
     scenario = load_scenario(args.scenario)
-    check_run_options(args, scenario)
+    if not scenario.train_demos and (given := learning_options_given(args)):
+        raise InputError(f"{given[0]} sets how to learn, and {scenario.path} has no demonstration to learn from")
     out_dir = check_writable_dir(args.out)
     name = scenario.name
     learns = not args.profile and not args.no_learn and bool(scenario.train_demos)

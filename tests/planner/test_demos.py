@@ -71,12 +71,13 @@ def test_bad_paths_are_refused():
         right_side_share(blocked, np.zeros((2, 2)), near_cell=0)
 
 
-def _first_crossing_unclipped(xy_cell, blocked):
-    from hfnav.planner.grid import in_bounds, segment_cells
-
+def _first_crossing_by_sampling(xy_cell, blocked):
+    """The first cell off the grid or blocked along a polyline, found by sampling it every 1e-3
+    cell (cell k spans k - 0.5 to k + 0.5): slow, and another way than walking the cell borders."""
     for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
-        ij = segment_cells(a, b)
-        off = ~in_bounds(ij, blocked.shape)
+        n = int(np.ceil(np.hypot(*(b - a)) / 1e-3)) + 2
+        ij = np.floor(a + np.linspace(0, 1, n)[:, None] * (b - a) + 0.5).astype(int)[:, ::-1]
+        off = (ij < 0).any(axis=1) | (ij >= blocked.shape).any(axis=1)
         bad = off.copy()
         bad[~off] = blocked[ij[~off, 0], ij[~off, 1]]
         if bad.any():
@@ -93,7 +94,7 @@ def test_first_crossing_follows_a_segment_only_near_the_grid_and_finds_the_same_
         rows, cols = rng.integers(3, 15, size=2)
         blocked = rng.random((rows, cols)) < 0.1
         xy = rng.uniform(-8, max(rows, cols) + 8, size=(rng.integers(2, 6), 2))
-        assert first_crossing(xy, blocked) == _first_crossing_unclipped(xy, blocked), xy
+        assert first_crossing(xy, blocked) == _first_crossing_by_sampling(xy, blocked), xy
     blocked = np.zeros((10, 10), bool)
     for far in ([1e300, 1.0], [-1e15, -1e15], [2.0, 1e12], [np.inf, 1.0], [np.nan, 2.0]):  # 1e300 cells to walk
         assert first_crossing(np.array([[2.0, 2.0], far, [5.0, 5.0]]), blocked)[0] == "off"
