@@ -343,17 +343,32 @@ def _load(path: Path, seen: tuple[Path, ...] = ()) -> Scenario:
 
 def scenario_files(scenario: Scenario) -> list[Path]:
     """Every file ``scenario`` is read from: its TOML files (its own and those of ``[scene]
-    from``), its map's YAML and image, its URDF models and its demonstrations' CSVs. A command
-    must never write over one of them."""
+    from``), its map's YAML and image, its URDF models and the meshes they name, and its
+    demonstrations' CSVs. A command must never write over one of them."""
     from hfnav.planner.grid import ros_map_image_path
 
     scene = scenario.scene
     files = [*(scenario.sources or (scenario.path,))]
     if scene.map is not None:
         files += [scene.map, ros_map_image_path(scene.map)]
-    files += [Path(m.urdf) for m in scene.models]
+    for model in scene.models:
+        files += [Path(model.urdf), *_urdf_meshes(Path(model.urdf))]
     files += [d.file for d in scenario.demos if d.file is not None]
     return [f for f in files if f is not None]
+
+
+def _urdf_meshes(urdf: Path) -> list[Path]:
+    """The mesh files a URDF names by a path of its own (not ``package://``), beside it."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(read_text(urdf, "URDF", ScenarioError, max_bytes=4_000_000))
+    except (ScenarioError, ET.ParseError):
+        return []
+    names = {m.get("filename", "") for m in root.iter("mesh")}
+    return [
+        urdf.parent / n.removeprefix("file://") for n in sorted(names) if n and "://" not in n.removeprefix("file://")
+    ]
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

@@ -124,6 +124,16 @@ def _far_demo(tmp: Path, x: str, y: str = "1.5", *, first: bool = False, grid: s
     return scenario(tmp, grid + '[[demos]]\nfile = "far.csv"\n')
 
 
+def _scene_with_urdf(tmp: Path) -> str:
+    """The room with a URDF model beside it whose visual is the mesh file ``table.obj``."""
+    mesh = '<geometry><mesh filename="table.obj"/></geometry>'
+    (tmp / "table.urdf").write_text(f'<robot name="t"><link name="l"><visual>{mesh}</visual></link></robot>\n')
+    (tmp / "table.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    return scenario(
+        tmp, SCENE + '[[scene.models]]\nurdf = "table.urdf"\nposition_m = [2.0, 1.5, 0.0]\n', "furnished.toml"
+    )
+
+
 def _still_demo(tmp: Path) -> str:
     (tmp / "still.csv").write_text("# hfnav demonstration\nt_s,x_m,y_m,yaw_rad\n0,2.5,1.5,0\n1,2.5,1.5,0\n")
     return scenario(tmp, GRID + '[[demos]]\nfile = "still.csv"\n')
@@ -291,6 +301,11 @@ CASES = [
         "an underscored number",
         lambda t: ["learn", t / "tiny.toml", "--out", t / "out" / "p.npz", "--max-evaluations", "1_0"],
         ["--max-evaluations", "1_0"],
+    ),
+    (
+        "--force over a URDF model's mesh",
+        lambda t: ["learn", _scene_with_urdf(t), "--out", t / "table.obj", "--force"],
+        ["table.obj", "is an input"],
     ),
     (
         "transform about a far pivot",
