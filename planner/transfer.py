@@ -71,6 +71,10 @@ class TransferResult:
     final_error: float
     mean_angle_rad: float
     curve: dict
+    converged: bool = True
+    stop_reason: str = "levelled_off"
+    angle_error_rad: np.ndarray | None = None  # (K,) at every scene's supervised cells, scene after scene
+    supervised_cells: list | None = None  # each scene's supervised cells (flat indices)
 
 
 def fit_feature_model(
@@ -101,7 +105,7 @@ def fit_feature_model(
     rows = []
     start = time.perf_counter()
 
-    def fun(w_flat):
+    def terms(w_flat):
         w = w_flat.reshape(3, spec.n_features)
         loss, grad = 0.5 * l2 * float(w_flat @ w_flat), l2 * w.copy()
         angles = []
@@ -111,9 +115,12 @@ def fit_feature_model(
             loss += f / total_cells
             grad += g.reshape(3, -1) @ phi.T / total_cells
             angles.append(angle_errors(cos))
-        ang = np.concatenate(angles)
+        return loss, grad.ravel(), np.concatenate(angles)
+
+    def fun(w_flat):
+        loss, grad, ang = terms(w_flat)
         rows.append((len(rows) + 1, loss, float(ang.mean()), float(ang.max()), time.perf_counter() - start))
-        return loss, grad.ravel()
+        return loss, grad
 
     res = minimize(
         fun, np.zeros(3 * spec.n_features), jac=True, method="L-BFGS-B",
@@ -121,6 +128,8 @@ def fit_feature_model(
     )  # fmt: skip
     arr = np.array(rows)
     curve = {k: arr[:, n] for n, k in enumerate(("evaluation", "error", "mean_angle_rad", "max_angle_rad", "seconds"))}
+    # L-BFGS's own end: its tolerances met, its budget spent, or its line search failing.
+    reason = "levelled_off" if res.success else ("evaluations" if len(rows) >= max_evaluations else "no_descent")
     return TransferResult(
         FeatureModel(res.x.reshape(3, spec.n_features), spec),
         evaluations=len(rows),
@@ -128,4 +137,8 @@ def fit_feature_model(
         final_error=float(res.fun),
         mean_angle_rad=float(arr[-1, 2]),
         curve=curve,
+        converged=reason != "evaluations",
+        stop_reason=reason,
+        angle_error_rad=terms(res.x)[2],
+        supervised_cells=[obj.sup_cells for obj, _ in prepared],
     )

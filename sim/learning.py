@@ -314,7 +314,11 @@ def learn_profile(
         r = learn_cells(
             first, items[0][1], method=method, supervision=supervision, settings=settings, progress=progress
         )
-        extra = {"method": method or first.scenario.learn.method, "reached_threshold": r.reached_threshold}
+        extra = {
+            "method": method or first.scenario.learn.method,
+            "reached_threshold": r.reached_threshold,
+            "goal_cells": [int(c) for c in np.flatnonzero(first.goal)],  # what its weights hold for
+        }
         profile = Profile(
             "cells-axis", data={"params": r.params}, provenance=_provenance(items, model, r, **extra), **common
         )
@@ -336,8 +340,9 @@ def learn_profile(
         profile = Profile(
             "features-axis", data=fit.model.to_arrays(), provenance=_provenance(items, model, fit), **common
         )
-        return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, True, "lbfgs", fit.curve,
-                       np.zeros(0), np.zeros(0, int))  # fmt: skip
+        first = fit.supervised_cells[0]
+        return Learned(profile, fit.evaluations, fit.seconds, fit.final_error, fit.converged, fit.stop_reason,
+                       fit.curve, fit.angle_error_rad[: len(first)], first, fit.angle_error_rad)  # fmt: skip
     scenes = [TravelScene(p.cspace.occupied, p.goal, p.resolution_m, sup) for p, sup in sups]
     travel = travel or TravelFitSettings()
     hand = declared_hand(items) if handed is None else handed

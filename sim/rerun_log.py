@@ -241,7 +241,7 @@ class RunLog:
             self.rec.send_columns(
                 f"learning/{name}/{key}", indexes=[it], columns=rr.Scalars.columns(scalars=curve[key])
             )
-        if grid is not None and result.angle_error_rad is not None:
+        if grid is not None and result.angle_error_rad is not None and len(result.angle_error_rad):
             rows, cols = grid.shape
             ij = np.stack(np.divmod(result.supervised_cells, cols), axis=1)
             xy = grid.ij_to_xy_m(ij)

@@ -271,7 +271,7 @@ def main(args) -> int:
         f"  error {info['final_error']:.3g} ({info['stop_reason'].replace('_', ' ')}), mean angle error {info['mean_angle_rad']:.4f} rad"
     )
     said = {True: "; declared handed", False: "; declared not handed"}.get(info["handed"], "")
-    where = " (the demonstrations' tubes, and the background)" if args.model in ("cells", "features") else ""
+    where = " (about the demonstrations, and the background)" if args.model in ("cells", "features") else ""
     print(f"  over {info['supervised_cells']} supervised cells{where}{said}; profile: {args.out}")
     if args.rrd:
         print(f"  Rerun log: {args.rrd}")

@@ -133,6 +133,7 @@ def _main(args) -> int:
             if not demos:
                 demos, scored_role = load_demos(problem, "heldout"), "heldout"
             profile = load_profile(args.profile) if args.profile else None
+            warn_if_for_another_goal(args.profile, profile, problem)
         if profile is not None:
             params = problem.profile_params(profile, source=str(args.profile or scenario.path))
             fields[_profile_label(args.profile, profile)] = solve_field(problem.cspace.occupied, problem.goal, params)
@@ -199,6 +200,20 @@ def _main(args) -> int:
         write_json(tmp["json"], report)
     _print_summary(report, paths)
     return 0 if all(ep.reached_goal and ep.collisions == 0 for ep in episodes) else 1
+
+
+def warn_if_for_another_goal(path, profile, problem) -> None:
+    """Warn when a ``cells-axis`` profile, eq. 2's weights for the goal it was learned for, is
+    driven to another goal (where it may do worse than the generic field)."""
+    learned_for = None if profile is None else profile.provenance.get("goal_cells")
+    if profile is None or profile.kind != "cells-axis" or learned_for is None:
+        return
+    if sorted(learned_for) != [int(c) for c in np.flatnonzero(problem.goal)]:
+        print(
+            f"hfnav: warning: {path} is a 'cells-axis' profile learned for another goal; its weights hold for "
+            "that goal only (the kinds 'cells' and 'features' hold for any goal)",
+            file=sys.stderr,
+        )
 
 
 def _profile_label(path, profile) -> str:

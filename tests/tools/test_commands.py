@@ -327,6 +327,33 @@ def test_the_learning_budget_binds_every_kind_it_names(tmp_path):
     assert not out.exists()
 
 
+def test_a_paper_profile_driven_to_another_goal_is_warned_of(tmp_path):
+    """A cells-axis profile holds eq. 2's weights for its own goal: driven to another goal on the
+    same grid (the tiny building driven back), run warns; to its own goal, it does not."""
+    there, back = _tiny_pair(tmp_path)
+    profile = tmp_path / "axis.npz"
+    assert hfnav("learn", there, "--model", "cells-axis", "--max-evaluations", "5", "--out", profile).returncode == 0
+    warning = "is a 'cells-axis' profile learned for another goal"
+    other = hfnav("run", back, "--out", tmp_path / "o", "--profile", profile)
+    own = hfnav("run", there, "--out", tmp_path / "o", "--profile", profile)
+    assert other.returncode in (0, 1) and own.returncode in (0, 1), (other.stderr, own.stderr)
+    assert warning in other.stderr and warning not in own.stderr, (other.stderr, own.stderr)
+
+
+def test_the_axis_bound_baseline_reports_how_it_stopped_and_logs_its_learning(tmp_path):
+    """features-axis said 'lbfgs', 0 supervised cells and a mean angle of 0, and crashed its
+    Rerun log on them."""
+    there, _ = _tiny_pair(tmp_path)
+    proc = hfnav("learn", there, "--model", "features-axis", "--out", tmp_path / "p.npz", "--rrd", tmp_path / "p.rrd",
+                 "--json")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert info["stop_reason"] in (*CONVERGED_REASONS, "evaluations") and info["converged"] == (
+        info["stop_reason"] in CONVERGED_REASONS
+    )
+    assert info["supervised_cells"] > 0 and info["mean_angle_rad"] > 0 and (tmp_path / "p.rrd").stat().st_size > 0
+
+
 def test_the_scenario_s_optimizer_table_sets_the_paper_learner_only(tmp_path):
     """[learn.optimizer] binds cells-axis; the direction-aware fits keep their own settings and
     run to convergence, and say so: converged exactly when the stop reason is a converged one."""

@@ -18,7 +18,7 @@ def readme_commands() -> list[str]:
 
 def test_the_readme_shows_every_command():
     used = {shlex.split(c)[1] for c in readme_commands()}
-    assert used == {"scenarios", "run", "learn", "field", "sweep", "bench", "teleop", "assist-eval"}
+    assert used == {"scenarios", "run", "learn", "field", "sweep", "bench", "teleop", "assist-eval", "transform"}
 
 
 @pytest.mark.parametrize("line", readme_commands())
