@@ -76,13 +76,11 @@ def _first_crossing_by_sampling(xy_cell, blocked):
     cell (cell k spans k - 0.5 to k + 0.5): slow, and another way than walking the cell borders."""
     for a, b in zip(xy_cell[:-1], xy_cell[1:], strict=True):
         n = int(np.ceil(np.hypot(*(b - a)) / 1e-3)) + 2
-        ij = np.floor(a + np.linspace(0, 1, n)[:, None] * (b - a) + 0.5).astype(int)[:, ::-1]
-        off = (ij < 0).any(axis=1) | (ij >= blocked.shape).any(axis=1)
-        bad = off.copy()
-        bad[~off] = blocked[ij[~off, 0], ij[~off, 1]]
-        if bad.any():
-            k = int(np.argmax(bad))
-            return ("off" if off[k] else "blocked"), (int(ij[k, 0]), int(ij[k, 1]))
+        for i, j in np.floor(a + np.linspace(0, 1, n)[:, None] * (b - a) + 0.5).astype(int)[:, ::-1]:
+            if not (0 <= i < blocked.shape[0] and 0 <= j < blocked.shape[1]):
+                return "off", (int(i), int(j))
+            if blocked[i, j]:
+                return "blocked", (int(i), int(j))
     return None
 
 
